@@ -1,0 +1,136 @@
+//! The command line, with clap's derive API.
+
+use std::path::PathBuf;
+
+use awet_common::tasks::TaskName;
+use clap::{Args, Parser, Subcommand};
+
+#[derive(Debug, Parser)]
+#[command(name = "awet", version, about = "AWET: demonstrations, evaluation, replay and benchmarks")]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Work with a task's simulation directly.
+    Env {
+        #[command(subcommand)]
+        command: EnvCommand,
+    },
+    /// Evaluate a policy with the paper's protocol (deterministic, 100-step episodes, success =
+    /// mean distance over the last 10 steps within the task's threshold).
+    Eval(EvalArgs),
+    /// Record or check demonstration files.
+    Demos {
+        #[command(subcommand)]
+        command: DemosCommand,
+    },
+    /// Benchmarks (figures for the docs; nothing here is a test).
+    Bench {
+        #[command(subcommand)]
+        command: BenchCommand,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+pub enum EnvCommand {
+    /// Put the task in an exact state, apply actions, print one JSON line per step:
+    /// {"obs": [...], "reward": r, "distance": d}.
+    Replay(ReplayArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct ReplayArgs {
+    /// Task: pendulum, reacher, pusher or fetch_reach.
+    #[arg(long)]
+    pub task: TaskName,
+    /// JSON state: {"theta", "theta_dot"} for pendulum; {"qpos", "qvel"} for MuJoCo tasks, plus
+    /// "goal", "mocap_pos", "mocap_quat" for fetch_reach.
+    #[arg(long)]
+    pub state: PathBuf,
+    /// JSON array of actions, each an array in the task's own units (as Gymnasium takes them).
+    #[arg(long)]
+    pub actions: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// Task: pendulum, reacher, pusher or fetch_reach.
+    #[arg(long)]
+    pub task: TaskName,
+    /// Policy: `expert` (the scripted expert) or `random` (uniform random actions).
+    #[arg(long, default_value = "expert")]
+    pub policy: String,
+    /// Number of test episodes.
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..))]
+    pub episodes: u64,
+    /// Base seed of the evaluation episodes.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum DemosCommand {
+    /// Record successful 50-step demonstrations with the scripted expert.
+    Record(RecordArgs),
+    /// Validate a demonstration file and print what it holds.
+    Check(CheckArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct RecordArgs {
+    /// Task: pendulum, reacher, pusher or fetch_reach.
+    #[arg(long)]
+    pub task: TaskName,
+    /// Number of successful episodes to keep.
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..=100_000))]
+    pub episodes: u64,
+    /// Output file (.npz).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Base seed of the attempted episodes.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+#[derive(Debug, Args)]
+pub struct CheckArgs {
+    /// The demonstration file.
+    pub file: PathBuf,
+    /// Fail unless the file is for this task.
+    #[arg(long)]
+    pub task: Option<TaskName>,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// Environment steps per second per task under random actions, beside raw mj_step.
+    Env(BenchEnvArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct BenchEnvArgs {
+    /// Environment steps per task.
+    #[arg(long, default_value_t = 20_000)]
+    pub steps: usize,
+    /// Print JSON lines instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The clap definition is consistent (no conflicting flags or names).
+    #[test]
+    fn cli_definition_is_valid() {
+        use clap::CommandFactory;
+        Cli::command().debug_assert();
+    }
+}

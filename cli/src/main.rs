@@ -1,0 +1,67 @@
+//! `awet`: demonstrations, evaluation, environment replay and benchmarks.
+//!
+//! - `awet env replay`: replays an exact state and actions, one JSON line per step.
+//! - `awet eval`: the paper's evaluation protocol for a policy.
+//! - `awet demos record | check`: records demonstration files with the scripted expert, or
+//!   validates one.
+//! - `awet bench env`: environment steps per second beside raw `mj_step`.
+//!
+//! The binary is thin: parse, run, print `{:#}` of any error and exit 64 for bad usage or
+//! input, 1 for anything else.
+
+mod args;
+mod bench;
+mod commands;
+
+use std::process::ExitCode;
+
+use clap::Parser;
+
+use args::{Cli, Command, DemosCommand, EnvCommand, BenchCommand};
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            let code = if e.use_stderr() { 64 } else { 0 };
+            let _ = e.print();
+            return ExitCode::from(code);
+        }
+    };
+    let result = match cli.command {
+        Command::Env { command: EnvCommand::Replay(a) } => commands::replay(a),
+        Command::Eval(a) => commands::eval(a),
+        Command::Demos { command: DemosCommand::Record(a) } => commands::record(a),
+        Command::Demos { command: DemosCommand::Check(a) } => commands::check(a),
+        Command::Bench { command: BenchCommand::Env(a) } => bench::env(a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(Failure::Usage(e)) => {
+            eprintln!("awet: {e:#}");
+            ExitCode::from(64)
+        }
+        Err(Failure::Other(e)) => {
+            eprintln!("awet: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+/// How a command failed: the user's input (64) or something else (1).
+#[derive(Debug)]
+pub enum Failure {
+    Usage(anyhow::Error),
+    Other(anyhow::Error),
+}
+
+impl<E: Into<anyhow::Error>> From<E> for Failure {
+    fn from(e: E) -> Self {
+        Failure::Other(e.into())
+    }
+}
+
+/// Marks an error as the user's input.
+pub fn usage(e: impl Into<anyhow::Error>) -> Failure {
+    Failure::Usage(e.into())
+}

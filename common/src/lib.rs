@@ -1,0 +1,20 @@
+//! What the AWET learner and actors share.
+//!
+//! - [`tasks`]: the four tasks of the paper (Pendulum, Reacher, Pusher, FetchReach) behind one
+//!   [`tasks::Env`] trait, Pendulum in plain Rust and the others on MuJoCo 3.17.0 with
+//!   Gymnasium's model files, step for step identical to Gymnasium's environments.
+//! - [`experts`]: scripted, non-learning experts for every task, used to record demonstrations.
+//! - [`demos`]: the demonstration file format (`.npz`, readable with numpy alone): recording,
+//!   writing, and loading with full validation.
+//! - [`eval`]: the paper's evaluation protocol (§7 of the spec) for any [`policy::Policy`].
+//! - [`policy`]: the policy interface the tasks, experts and evaluation share.
+//! - [`replay`]: replays an exact state and action list, for comparisons with Gymnasium.
+//! - [`npy`]: the minimal `.npy`/`.npz` codec behind [`demos`].
+
+pub mod demos;
+pub mod eval;
+pub mod experts;
+pub mod npy;
+pub mod policy;
+pub mod replay;
+pub mod tasks;
