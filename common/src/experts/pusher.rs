@@ -22,17 +22,22 @@ use crate::tasks::AnyEnv;
 
 const ARM_DOFS: usize = 7;
 const MAX_TORQUE: f64 = 2.0;
-const OMEGA_POS: f64 = 7.0;
-const OMEGA_ROT: f64 = 7.0;
+const OMEGA_POS: f64 = 10.0;
+const OMEGA_TILT: f64 = 10.0;
+const OMEGA_YAW: f64 = 2.0;
+const YAW_CONTROL: bool = false;
+const MIN_BAR_COMPONENT: f64 = -0.1;
+const MAX_TILT: f64 = 0.25;
 const SINGULAR_DAMPING: f64 = 1e-3;
 /// Pocket point, in the claw frame, where the object sits while pushed (bar radius 0.02 +
 /// object radius 0.05) and where it sits while the claw is lowered around it.
 const POCKET_PUSH: f64 = 0.07;
 const POCKET_DESCEND: f64 = 0.09;
-const HOVER_HEIGHT: f64 = 0.1;
+/// Sideways offset of the object in the claw when it is pushed against a prong (prong inner
+/// face at 0.08, object radius 0.05).
+const POCKET_SIDE: f64 = 0.03;
+const HOVER_HEIGHT: f64 = 0.08;
 const PUSH_LEAD: f64 = 0.05;
-/// Most the claw's yaw may turn away from the radial direction from the arm's base.
-const MAX_YAW_OFFSET: f64 = 1.0;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 enum Phase {
@@ -68,28 +73,29 @@ impl Policy for PusherExpert {
         let to_goal = [goal[0] - object[0], goal[1] - object[1], 0.0];
         let gap = norm(to_goal);
         let d = if gap > 1e-9 { scale(to_goal, 1.0 / gap) } else { [ax[0], ax[1], 0.0] };
-
-        // Desired yaw: the push direction, kept within reach of the radial direction.
-        let base = data.xpos()[1];
-        let radial = (object[1] - base[1]).atan2(object[0] - base[0]);
-        let mut yaw_offset = d[1].atan2(d[0]) - radial;
-        yaw_offset = (yaw_offset + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI)
-            - std::f64::consts::PI;
-        let yaw = radial + yaw_offset.clamp(-MAX_YAW_OFFSET, MAX_YAW_OFFSET);
-        let want = [[yaw.cos(), yaw.sin(), 0.0], [-yaw.sin(), yaw.cos(), 0.0], [0.0, 0.0, 1.0]];
-
-        let pocket_x = if self.phase == Phase::Push { POCKET_PUSH } else { POCKET_DESCEND };
-        let pocket = add(tips, scale(ax, pocket_x));
+        // Push direction in the claw frame: where the object must sit (against the bar, and
+        // against the prong opposite its sideways component) for the claw to cage it.
+        let (d_lx, d_ly) = (dot(d, ax), dot(d, ay));
+        let pocket_local = match self.phase {
+            Phase::Push => [POCKET_PUSH, -d_ly.signum() * POCKET_SIDE * (d_ly.abs() > 0.3) as u8 as f64],
+            _ => [POCKET_DESCEND, 0.0],
+        };
+        let pocket = add(add(tips, scale(ax, pocket_local[0])), scale(ay, pocket_local[1]));
         let planar_err = ((pocket[0] - object[0]).powi(2) + (pocket[1] - object[1]).powi(2)).sqrt();
-        let rot_err = 0.5 * norm(add(add(cross(ax, want[0]), cross(ay, want[1])), cross(az, want[2])));
+        let tilt = cross(az, [0.0, 0.0, 1.0]);
+        // Yaw error: turn the claw's x axis toward the push direction.
+        let ax_h = [ax[0], ax[1], 0.0];
+        let yaw_err = cross(scale(ax_h, 1.0 / norm(ax_h).max(1e-9)), d)[2];
 
         self.phase = match self.phase {
-            Phase::Hover if planar_err < 0.02 && rot_err < 0.15 && pocket[2] > object[2] + 0.07 => {
+            Phase::Hover
+                if planar_err < 0.03 && norm(tilt) < MAX_TILT && d_lx > MIN_BAR_COMPONENT && pocket[2] > object[2] + 0.07 =>
+            {
                 Phase::Descend
             }
             Phase::Descend if planar_err > 0.05 => Phase::Hover,
             Phase::Descend if (pocket[2] - object[2]).abs() < 0.015 && caged => Phase::Push,
-            Phase::Push if !caged => Phase::Hover,
+            Phase::Push if !caged || d_lx < -0.2 => Phase::Hover,
             p => p,
         };
         let target = match self.phase {
@@ -98,7 +104,8 @@ impl Policy for PusherExpert {
             Phase::Push => add(object, scale(d, PUSH_LEAD.min(gap))),
         };
 
-        // 6-row Jacobian of the pocket point, over the arm's dofs.
+        // Jacobian of the pocket point over the arm's dofs: 3 position rows, then the angular
+        // rows about world x, y (tilt) and z (yaw).
         let nv = data.qvel().len();
         let (jacp, jacr) = data.jac(true, true, &pocket, env.tips_arm);
         let mut jac = [0.0; 6 * ARM_DOFS];
@@ -112,19 +119,24 @@ impl Policy for PusherExpert {
         if data.full_m(&mut full).is_err() {
             return out.fill(0.0);
         }
-        let mass: Vec<f64> =
-            (0..ARM_DOFS).flat_map(|r| (0..ARM_DOFS).map(move |c| (r, c))).map(|(r, c)| full[r * nv + c]).collect();
+        let mass: Vec<f64> = (0..ARM_DOFS * ARM_DOFS).map(|i| full[(i / ARM_DOFS) * nv + i % ARM_DOFS]).collect();
         let qd = &data.qvel()[..ARM_DOFS];
-        let twist: Vec<f64> = (0..6).map(|r| (0..ARM_DOFS).map(|c| jac[r * ARM_DOFS + c] * qd[c]).sum()).collect();
-        let e_rot = scale(add(add(cross(ax, want[0]), cross(ay, want[1])), cross(az, want[2])), 0.5);
+        let twist: Vec<f64> =
+            (0..6).map(|r| (0..ARM_DOFS).map(|c| jac[r * ARM_DOFS + c] * qd[c]).sum()).collect();
         let mut f = [0.0; 6];
         for i in 0..3 {
             f[i] = OMEGA_POS * OMEGA_POS * (target[i] - pocket[i]) - 2.0 * OMEGA_POS * twist[i];
-            f[i + 3] = OMEGA_ROT * OMEGA_ROT * e_rot[i] - 2.0 * OMEGA_ROT * twist[i + 3];
         }
-        let tau = osc_torque(&jac, 6, &mass, ARM_DOFS, &f, SINGULAR_DAMPING);
-        for (o, t) in out.iter_mut().zip(tau) {
-            *o = (t / MAX_TORQUE).clamp(-1.0, 1.0);
+        for i in 0..2 {
+            f[3 + i] = OMEGA_TILT * OMEGA_TILT * tilt[i] - 2.0 * OMEGA_TILT * twist[3 + i];
+        }
+        f[5] = OMEGA_YAW * OMEGA_YAW * yaw_err - 2.0 * OMEGA_YAW * twist[5];
+        let rows = if YAW_CONTROL { 6 } else { 5 };
+        let tau = osc_torque(&jac[..rows * ARM_DOFS], rows, &mass, ARM_DOFS, &f[..rows], SINGULAR_DAMPING);
+        // Cancel the joints' viscous damping, which would otherwise stall the push.
+        let damping = &data.model().dof_damping()[..ARM_DOFS];
+        for ((o, t), (d, v)) in out.iter_mut().zip(tau).zip(damping.iter().zip(qd)) {
+            *o = ((t + d * v) / MAX_TORQUE).clamp(-1.0, 1.0);
         }
     }
 }
@@ -147,3 +159,4 @@ fn norm(a: [f64; 3]) -> f64 {
 fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 }
+
