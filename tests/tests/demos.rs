@@ -1,0 +1,100 @@
+//! Demonstration files: recorded by the experts, loaded back, read by `numpy.load`, and bad
+//! files refused with the file and the problem named.
+
+use std::path::Path;
+use std::process::Command;
+
+use awet_common::demos::{record, DemoSet};
+use awet_common::experts::expert_for;
+use awet_common::tasks::{AnyEnv, TaskName};
+use awet_tests::test_python;
+
+fn recorded(task: TaskName, n: usize) -> DemoSet {
+    let mut env = AnyEnv::new(task).expect("make the task");
+    record(&mut env, expert_for(task).as_mut(), n, 3, |_, _| {}).expect("record")
+}
+
+/// Files round-trip exactly, and numpy reads the same arrays with its own loader.
+#[test]
+fn recorded_files_load_back_and_numpy_reads_them() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    for task in [TaskName::Pendulum, TaskName::Reacher, TaskName::FetchReach] {
+        let set = recorded(task, 3);
+        assert_eq!((set.episodes(), set.steps()), (3, 150));
+        assert!(set.truncations.iter().filter(|&&t| t).count() == 3 && !set.terminations.iter().any(|&d| d));
+        let path = dir.path().join(format!("{task}.npz"));
+        set.save(&path).expect("save");
+        assert_eq!(DemoSet::load(&path, Some(task)).expect("load"), set);
+
+        let script = "import sys, numpy as np\n\
+            d = np.load(sys.argv[1])\n\
+            print(str(d['task']), int(d['format_version']), d['observations'].shape[0], d['observations'].shape[1], \
+                  d['actions'].shape[1], int(d['episode_lengths'].sum()), repr(float(d['rewards'].sum())))";
+        let out = Command::new(test_python()).args(["-c", script]).arg(&path).output().expect("python");
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let (obs_dim, act_dim) = awet_common::tasks::dims(task);
+        let want = format!(
+            "{task} 1 150 {obs_dim} {act_dim} 150 {:?}",
+            set.rewards.iter().sum::<f64>()
+        );
+        let got = String::from_utf8_lossy(&out.stdout).trim().to_owned();
+        assert_eq!(got.rsplit_once(' ').map(|g| g.0), want.rsplit_once(' ').map(|w| w.0));
+        let (gs, ws): (f64, f64) = (
+            got.rsplit(' ').next().and_then(|v| v.parse().ok()).expect("sum"),
+            set.rewards.iter().sum(),
+        );
+        assert!((gs - ws).abs() < 1e-9 * ws.abs().max(1.0), "numpy sum {gs}, ours {ws}");
+    }
+}
+
+fn error_of(path: &Path, task: Option<TaskName>) -> String {
+    DemoSet::load(path, task).err().map(|e| e.to_string()).expect("loading must fail")
+}
+
+/// Empty, truncated, wrong-task, non-finite and inconsistent files are errors naming the file.
+#[test]
+fn bad_files_are_refused_with_the_reason() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let good = recorded(TaskName::Pendulum, 2);
+    let path = dir.path().join("good.npz");
+    good.save(&path).expect("save");
+    let bytes = std::fs::read(&path).expect("read");
+    let name = path.display().to_string();
+
+    let empty = dir.path().join("empty.npz");
+    std::fs::write(&empty, b"").expect("write");
+    assert_eq!(error_of(&empty, None), format!("demo file {}: the file is empty", empty.display()));
+
+    let truncated = dir.path().join("truncated.npz");
+    std::fs::write(&truncated, &bytes[..bytes.len() / 2]).expect("write");
+    let e = error_of(&truncated, None);
+    assert!(e.starts_with(&format!("demo file {}: not a readable .npz", truncated.display())), "{e}");
+
+    assert_eq!(
+        error_of(&path, Some(TaskName::Reacher)),
+        format!("demo file {name}: it holds demonstrations for 'pendulum', not 'reacher'")
+    );
+
+    let missing = dir.path().join("missing.npz");
+    assert!(error_of(&missing, None).starts_with(&format!("demo file {}: cannot open", missing.display())));
+
+    let mut nan = good.clone();
+    nan.observations[7] = f64::NAN;
+    let p = dir.path().join("nan.npz");
+    nan.save(&p).expect("save");
+    assert!(error_of(&p, None).ends_with("array 'observations' has a non-finite value at flat index 7"));
+
+    let mut short = good.clone();
+    short.episode_lengths[1] = 49;
+    let p = dir.path().join("lengths.npz");
+    short.save(&p).expect("save");
+    assert!(error_of(&p, None).ends_with("episode_lengths sum to 99, but there are 100 transitions"));
+
+    let mut wide = good.clone();
+    wide.obs_dim = 4;
+    wide.observations = vec![0.0; 400];
+    wide.next_observations = vec![0.0; 400];
+    let p = dir.path().join("shape.npz");
+    wide.save(&p).expect("save");
+    assert!(error_of(&p, None).ends_with("array 'observations' has shape [100, 4], expected [100, 3]"));
+}
