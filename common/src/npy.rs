@@ -252,8 +252,9 @@ mod tests {
         bytes.pop();
         assert!(matches!(Array::from_npy(&bytes), Err(NpyError::Length { expected: 16, got: 15, .. })));
         assert_eq!(Array::from_npy(b"\x93NUMP"), Err(NpyError::Truncated("shorter than the .npy preamble")));
-        let f4 = Array::f64(vec![1], vec![1.0]).to_npy();
-        let text = String::from_utf8_lossy(&f4).replace("<f8", "<f4");
-        assert_eq!(Array::from_npy(text.as_bytes()), Err(NpyError::Dtype("<f4".into())));
+        let mut f4 = Array::f64(vec![1], vec![1.0]).to_npy();
+        let at = f4.windows(3).position(|w| w == b"<f8").expect("descr");
+        f4[at + 2] = b'4';
+        assert_eq!(Array::from_npy(&f4), Err(NpyError::Dtype("<f4".into())));
     }
 }
