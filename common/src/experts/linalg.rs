@@ -43,13 +43,23 @@ pub fn solve(a: &mut [f64], n: usize, b: &mut [f64], m: usize) -> bool {
     true
 }
 
-/// Operational-space force control: the joint torques `τ = Jᵀ Λ f`, with the task-space inertia
-/// `Λ = (J M⁻¹ Jᵀ + λ I)⁻¹` damped by `λ` near singularities.
+/// Operational-space force control: the joint torques `τ = Jᵀ Λ f + Nᵀ τ₀`, with the task-space
+/// inertia `Λ = (J M⁻¹ Jᵀ + λ I)⁻¹` damped by `λ` near singularities, and `τ₀` (a secondary
+/// torque, e.g. toward a preferred posture) projected through the dynamically consistent null
+/// space `Nᵀ = I − Jᵀ Λ J M⁻¹` so that it never disturbs the task.
 ///
 /// # Shapes
-/// `jac`: `[k, n]` (the task rows over the controlled dofs), `mass`: `[n, n]`, `f`: `[k]`;
-/// returns `[n]`.
-pub fn osc_torque(jac: &[f64], k: usize, mass: &[f64], n: usize, f: &[f64], damping: f64) -> Vec<f64> {
+/// `jac`: `[k, n]` (the task rows over the controlled dofs), `mass`: `[n, n]`, `f`: `[k]`,
+/// `tau0`: `[n]`; returns `[n]`.
+pub fn osc_torque(
+    jac: &[f64],
+    k: usize,
+    mass: &[f64],
+    n: usize,
+    f: &[f64],
+    damping: f64,
+    tau0: Option<&[f64]>,
+) -> Vec<f64> {
     // X = M⁻¹ Jᵀ  [n, k]
     let mut x = vec![0.0; n * k];
     for r in 0..k {
@@ -69,11 +79,27 @@ pub fn osc_torque(jac: &[f64], k: usize, mass: &[f64], n: usize, f: &[f64], damp
         }
         a[r * k + r] += damping;
     }
-    let mut force = f.to_vec();
-    if !solve(&mut a, k, &mut force, 1) {
+    // Task force Λ f, plus the part of τ₀ that the task would feel: Λ J M⁻¹ τ₀ = Λ Xᵀ τ₀.
+    let mut rhs = f.to_vec();
+    let mut tau = tau0.map_or_else(|| vec![0.0; n], <[f64]>::to_vec);
+    if let Some(t0) = tau0 {
+        let xt: Vec<f64> = (0..k).map(|r| (0..n).map(|i| x[i * k + r] * t0[i]).sum()).collect();
+        let mut a2 = a.clone();
+        let mut y = xt;
+        if !solve(&mut a2, k, &mut y, 1) {
+            return vec![0.0; n];
+        }
+        for c in 0..n {
+            tau[c] -= (0..k).map(|r| jac[r * n + c] * y[r]).sum::<f64>();
+        }
+    }
+    if !solve(&mut a, k, &mut rhs, 1) {
         return vec![0.0; n];
     }
-    (0..n).map(|c| (0..k).map(|r| jac[r * n + c] * force[r]).sum()).collect()
+    for c in 0..n {
+        tau[c] += (0..k).map(|r| jac[r * n + c] * rhs[r]).sum::<f64>();
+    }
+    tau
 }
 
 #[cfg(test)]
@@ -95,7 +121,28 @@ mod tests {
     #[test]
     fn osc_identity() {
         let eye = [1.0, 0.0, 0.0, 1.0];
-        let tau = osc_torque(&eye, 2, &eye, 2, &[1.0, -2.0], 0.0);
+        let tau = osc_torque(&eye, 2, &eye, 2, &[1.0, -2.0], 0.0, None);
         assert_eq!(tau, vec![1.0, -2.0]);
+    }
+}
+
+#[cfg(test)]
+mod null_space_tests {
+    use super::*;
+
+    /// A secondary torque through the null space produces no task-space acceleration:
+    /// J M⁻¹ (τ − Jᵀ Λ f) = 0 for a 1-row task on 2 dofs.
+    #[test]
+    fn null_space_torque_leaves_the_task_alone() {
+        let jac = [1.0, 2.0];
+        let mass = [2.0, 0.5, 0.5, 1.0];
+        let tau = osc_torque(&jac, 1, &mass, 2, &[0.0], 0.0, Some(&[3.0, -1.0]));
+        // M⁻¹ τ, then J of it.
+        let mut m = mass.to_vec();
+        let mut acc = tau.clone();
+        assert!(solve(&mut m, 2, &mut acc, 1));
+        let task_acc = jac[0] * acc[0] + jac[1] * acc[1];
+        assert!(task_acc.abs() < 1e-12, "{task_acc}");
+        assert!(tau.iter().any(|t| t.abs() > 0.1));
     }
 }

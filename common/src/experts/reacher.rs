@@ -37,7 +37,7 @@ impl Policy for ReacherExpert {
         let qd = [data.qvel()[0], data.qvel()[1]];
         let xd = [jac[0] * qd[0] + jac[1] * qd[1], jac[2] * qd[0] + jac[3] * qd[1]];
         let f = [0, 1].map(|i| OMEGA * OMEGA * (target[i] - tip[i]) - 2.0 * ZETA * OMEGA * xd[i]);
-        let tau = osc_torque(&jac, 2, &mass, 2, &f, SINGULAR_DAMPING);
+        let tau = osc_torque(&jac, 2, &mass, 2, &f, SINGULAR_DAMPING, None);
         for i in 0..2 {
             out[i] = ((tau[i] + JOINT_DAMPING * qd[i]) / GEAR).clamp(-1.0, 1.0);
         }
