@@ -25,7 +25,7 @@ struct Row {
 
 pub fn env(a: BenchEnvArgs) -> Result<(), Failure> {
     if !a.json {
-        println!("{:<12} {:>14} {:>14} {:>6} {:>9}", "task", "env steps/s", "mj_step/s", "skip", "overhead");
+        println!("{:<12} {:>14} {:>14} {:>6} {:>9}", "task", "env steps/s", "mj_step/s", "skip", "ratio");
     }
     for task in TaskName::ALL {
         let mut env = AnyEnv::new(task)?;

@@ -206,8 +206,7 @@ impl Env for FetchReach {
         }
         self.sim.data.forward();
         self.update_obs();
-        let d = self.distance();
-        Ok(StepOutcome { reward: -d, distance: d })
+        Ok(StepOutcome::from_distance(self.distance()))
     }
 
     fn observation(&self) -> &[f64] {

@@ -135,6 +135,13 @@ pub struct StepOutcome {
     pub distance: f64,
 }
 
+impl StepOutcome {
+    /// The outcome of the MuJoCo tasks, whose reward is the negated distance.
+    pub fn from_distance(distance: f64) -> Self {
+        StepOutcome { reward: -distance, distance }
+    }
+}
+
 /// An exact physical state, for checks against Gymnasium and for replays.
 ///
 /// Serialized as `{"theta": t, "theta_dot": w}` for Pendulum and `{"qpos": [...], "qvel": [...]}`

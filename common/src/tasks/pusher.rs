@@ -91,8 +91,7 @@ impl Env for Pusher {
         check_action(&self.spec, action)?;
         self.sim.step_with_ctrl(action)?;
         self.update_obs();
-        let d = self.distance();
-        Ok(StepOutcome { reward: -d, distance: d })
+        Ok(StepOutcome::from_distance(self.distance()))
     }
 
     fn observation(&self) -> &[f64] {
@@ -105,22 +104,11 @@ impl Env for Pusher {
     }
 
     fn state(&self) -> PhysState {
-        PhysState::Mujoco {
-            qpos: self.sim.data.qpos().to_vec(),
-            qvel: self.sim.data.qvel().to_vec(),
-        }
+        self.sim.plain_state()
     }
 
     fn set_state(&mut self, state: &PhysState) -> Result<(), EnvError> {
-        let PhysState::Mujoco { qpos, qvel } = state else {
-            return Err(EnvError::BadState {
-                task: TaskName::Pusher,
-                problem: "expected {\"qpos\": [...], \"qvel\": [...]}".into(),
-            });
-        };
-        self.sim.check_state(TaskName::Pusher, qpos, qvel)?;
-        self.sim.reset_to(qpos, qvel);
-        self.sim.data.forward();
+        self.sim.set_plain_state(TaskName::Pusher, state)?;
         self.update_obs();
         Ok(())
     }

@@ -4,7 +4,7 @@
 
 use mujoco_rs::prelude::*;
 
-use super::{assets::model_path, EnvError};
+use super::{assets::model_path, EnvError, PhysState, TaskName};
 
 /// A MuJoCo model and its simulation data.
 pub(crate) struct Sim {
@@ -61,10 +61,29 @@ impl Sim {
         self.data.qvel_mut().copy_from_slice(qvel);
     }
 
+    /// `{qpos, qvel}` of the tasks whose state is only that.
+    pub fn plain_state(&self) -> PhysState {
+        PhysState::Mujoco { qpos: self.data.qpos().to_vec(), qvel: self.data.qvel().to_vec() }
+    }
+
+    /// Gymnasium's `set_state(qpos, qvel)` from a checked `{qpos, qvel}` state.
+    pub fn set_plain_state(&mut self, task: TaskName, state: &PhysState) -> Result<(), EnvError> {
+        let PhysState::Mujoco { qpos, qvel } = state else {
+            return Err(EnvError::BadState {
+                task,
+                problem: "expected {\"qpos\": [...], \"qvel\": [...]}".into(),
+            });
+        };
+        self.check_state(task, qpos, qvel)?;
+        self.reset_to(qpos, qvel);
+        self.data.forward();
+        Ok(())
+    }
+
     /// Checks a state's sizes and values against the model.
     pub fn check_state(
         &self,
-        task: super::TaskName,
+        task: TaskName,
         qpos: &[f64],
         qvel: &[f64],
     ) -> Result<(), EnvError> {
