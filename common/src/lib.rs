@@ -9,9 +9,11 @@
 //! - [`eval`]: the paper's evaluation protocol (§7 of the spec) for any [`policy::Policy`].
 //! - [`policy`]: the policy interface the tasks, experts and evaluation share.
 //! - [`replay`]: replays an exact state and action list, for comparisons with Gymnasium.
+//! - [`dtw`]: dynamic time warping, the similarity threshold and the half-episode check.
 //! - [`npy`]: the minimal `.npy`/`.npz` codec behind [`demos`].
 
 pub mod demos;
+pub mod dtw;
 pub mod eval;
 pub mod experts;
 pub mod npy;
