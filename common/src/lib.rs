@@ -10,12 +10,14 @@
 //! - [`policy`]: the policy interface the tasks, experts and evaluation share.
 //! - [`replay`]: replays an exact state and action list, for comparisons with Gymnasium.
 //! - [`dtw`]: dynamic time warping, the similarity threshold and the half-episode check.
+//! - [`mlp`]: a trained policy as plain weights: forward pass and file.
 //! - [`npy`]: the minimal `.npy`/`.npz` codec behind [`demos`].
 
 pub mod demos;
 pub mod dtw;
 pub mod eval;
 pub mod experts;
+pub mod mlp;
 pub mod npy;
 pub mod policy;
 pub mod replay;

@@ -1,0 +1,158 @@
+//! A trained policy as plain weights: the forward pass of the actor MLP (ReLU hidden layers,
+//! `tanh` output) in plain Rust, for rollouts and evaluation without the training framework,
+//! and its `.npz` file (`layer{i}_weight` `[in, out]`, `layer{i}_bias` `[out]`, float64).
+
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::Path;
+
+use crate::npy::{read_npz, write_npz, Array, Data};
+use crate::policy::Policy;
+use crate::tasks::{AnyEnv, Env};
+
+/// One dense layer: `y = x W + b`, `W` row-major `[input, output]`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Dense {
+    pub input: usize,
+    pub output: usize,
+    pub weight: Vec<f32>,
+    pub bias: Vec<f32>,
+}
+
+/// The deterministic policy μθ(s) ∈ [−1, 1]^act.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MlpPolicy {
+    pub layers: Vec<Dense>,
+    scratch: [Vec<f32>; 2],
+}
+
+impl MlpPolicy {
+    /// From `(weight shape [in, out], weight, bias)` per layer.
+    pub fn from_layers(layers: Vec<(Vec<usize>, Vec<f32>, Vec<f32>)>) -> Self {
+        let layers = layers
+            .into_iter()
+            .map(|(shape, weight, bias)| Dense { input: shape[0], output: shape[1], weight, bias })
+            .collect();
+        MlpPolicy { layers, scratch: [Vec::new(), Vec::new()] }
+    }
+
+    pub fn obs_dim(&self) -> usize {
+        self.layers.first().map_or(0, |l| l.input)
+    }
+
+    pub fn act_dim(&self) -> usize {
+        self.layers.last().map_or(0, |l| l.output)
+    }
+
+    /// μθ(obs), written into `out` (`[act_dim]`).
+    pub fn forward(&mut self, obs: &[f64], out: &mut [f64]) {
+        let [a, b] = &mut self.scratch;
+        a.clear();
+        a.extend(obs.iter().map(|&v| v as f32));
+        let last = self.layers.len().saturating_sub(1);
+        for (k, l) in self.layers.iter().enumerate() {
+            b.clear();
+            b.extend_from_slice(&l.bias);
+            for (i, &x) in a.iter().enumerate() {
+                if x != 0.0 {
+                    let row = &l.weight[i * l.output..(i + 1) * l.output];
+                    for (y, w) in b.iter_mut().zip(row) {
+                        *y += x * w;
+                    }
+                }
+            }
+            if k < last {
+                b.iter_mut().for_each(|y| *y = y.max(0.0));
+            }
+            std::mem::swap(a, b);
+        }
+        for (o, &y) in out.iter_mut().zip(a.iter()) {
+            *o = (y as f64).tanh();
+        }
+    }
+
+    /// Writes the policy as `.npz`.
+    pub fn save(&self, path: &Path) -> std::io::Result<()> {
+        let mut arrays = Vec::new();
+        let names: Vec<(String, String)> =
+            (0..self.layers.len()).map(|i| (format!("layer{i}_weight"), format!("layer{i}_bias"))).collect();
+        for (l, (w, b)) in self.layers.iter().zip(&names) {
+            arrays.push((w.as_str(), Array::f64(vec![l.input, l.output], l.weight.iter().map(|&v| v as f64).collect())));
+            arrays.push((b.as_str(), Array::f64(vec![l.output], l.bias.iter().map(|&v| v as f64).collect())));
+        }
+        let file = BufWriter::new(File::create(path)?);
+        write_npz(file, &arrays).map_err(std::io::Error::other)
+    }
+
+    /// Reads a policy written by [`MlpPolicy::save`], checking the layers chain.
+    pub fn load(path: &Path) -> Result<Self, String> {
+        let err = |p: String| format!("policy file {}: {p}", path.display());
+        let file = File::open(path).map_err(|e| err(format!("cannot open: {e}")))?;
+        let members = read_npz(std::io::BufReader::new(file), 1 << 30).map_err(|e| err(format!("not a readable .npz: {e}")))?;
+        let get = |name: &str| -> Result<Array, String> {
+            match members.iter().find(|(n, _)| n == name) {
+                Some((_, Ok(a))) => Ok(a.clone()),
+                Some((_, Err(e))) => Err(err(format!("array '{name}': {e}"))),
+                None => Err(err(format!("array '{name}' is missing"))),
+            }
+        };
+        let mut layers = Vec::new();
+        for i in 0.. {
+            if !members.iter().any(|(n, _)| *n == format!("layer{i}_weight")) {
+                break;
+            }
+            let (w, b) = (get(&format!("layer{i}_weight"))?, get(&format!("layer{i}_bias"))?);
+            let (Data::F64(wv), Data::F64(bv)) = (&w.data, &b.data) else {
+                return Err(err(format!("layer {i} must be float64")));
+            };
+            let [input, output] = w.shape[..] else { return Err(err(format!("layer {i} weight must be 2-d"))) };
+            if b.shape != [output] {
+                return Err(err(format!("layer {i} bias has shape {:?}, expected [{output}]", b.shape)));
+            }
+            if let Some(prev) = layers.last().map(|l: &(Vec<usize>, Vec<f32>, Vec<f32>)| l.0[1]) {
+                if prev != input {
+                    return Err(err(format!("layer {i} takes {input} inputs, the layer before gives {prev}")));
+                }
+            }
+            if wv.iter().chain(bv).any(|v| !v.is_finite()) {
+                return Err(err(format!("layer {i} has non-finite values")));
+            }
+            layers.push((vec![input, output], wv.iter().map(|&v| v as f32).collect(), bv.iter().map(|&v| v as f32).collect()));
+        }
+        if layers.is_empty() {
+            return Err(err("it holds no layers".into()));
+        }
+        Ok(Self::from_layers(layers))
+    }
+}
+
+impl Policy for MlpPolicy {
+    fn act(&mut self, env: &AnyEnv, out: &mut [f64]) {
+        self.forward(env.observation(), out);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 2-2-1 network by hand: relu(x W1 + b1) W2 + b2, then tanh; and a save/load round trip.
+    #[test]
+    fn forward_by_hand_and_round_trip() {
+        let mut p = MlpPolicy::from_layers(vec![
+            (vec![2, 2], vec![1.0, -1.0, 0.5, 2.0], vec![0.0, 0.1]),
+            (vec![2, 1], vec![1.0, 1.0], vec![-0.2]),
+        ]);
+        let mut out = [0.0];
+        p.forward(&[1.0, 2.0], &mut out);
+        // h = relu([1 + 1, −1 + 4 + 0.1]) = [2, 3.1]; y = 2 + 3.1 − 0.2 = 4.9
+        assert!((out[0] - (4.9f64).tanh()).abs() < 1e-6);
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("policy.npz");
+        p.save(&path).expect("save");
+        let mut q = MlpPolicy::load(&path).expect("load");
+        let mut out2 = [0.0];
+        q.forward(&[1.0, 2.0], &mut out2);
+        assert_eq!(out, out2);
+    }
+}

@@ -1,0 +1,317 @@
+//! The agent: TD3 with AWET's offline stage and online losses (spec §2–§4). Plain TD3 is the
+//! same code with `awet.enabled = false` (no expert terms, no pre-training).
+//!
+//! [`Agent::update`] takes one agent batch and one expert batch and returns plain numbers;
+//! the loop that feeds it lives in [`crate::trainer`].
+
+use awet_common::mlp::MlpPolicy;
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::optim::ModuleOptimizer;
+use burn::tensor::{Device, Tensor};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+
+use crate::awet::{self, AgentAdvantage};
+use crate::buffer::{Batch, ExpertBuffer};
+use crate::config::{Advantage, Config, Preset};
+use crate::nets::{matrix, Actor, Critic};
+
+/// What one update measured.
+#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+pub struct UpdateMetrics {
+    /// The loss each critic was trained on.
+    pub critic_loss: [f64; 2],
+    /// The actor's loss, on updates that trained it.
+    pub actor_loss: Option<f64>,
+    /// The agent advantage used (eq. 7 or its alternative; 0 when AWET is off).
+    pub a_a: f64,
+    /// The raw advantage left `[0, 1]` (or its denominator was near zero).
+    pub a_a_out_of_range: bool,
+    /// Mean Q of the agent batch and of the expert batch (lowest-mean critic).
+    pub q_agent: f64,
+    pub q_expert: f64,
+}
+
+/// Batch sizes of one online update: agent and expert rows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct BatchSizes {
+    pub agent: usize,
+    pub expert: usize,
+}
+
+/// The TD3 agent with AWET's losses.
+pub struct Agent {
+    cfg: Config,
+    device: Device,
+    plain: Device,
+    obs_dim: usize,
+    act_dim: usize,
+    actor: Actor,
+    actor_target: Actor,
+    critic1: Critic,
+    critic2: Critic,
+    critic1_target: Critic,
+    critic2_target: Critic,
+    actor_opt: ModuleOptimizer,
+    critic1_opt: ModuleOptimizer,
+    critic2_opt: ModuleOptimizer,
+    updates: u64,
+    rng: ChaCha8Rng,
+    noise: Vec<f32>,
+}
+
+impl std::fmt::Debug for Agent {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Agent").field("updates", &self.updates).finish_non_exhaustive()
+    }
+}
+
+fn scalar(t: Tensor<1>) -> f64 {
+    t.inner().into_data().try_to_vec::<f32>().map(|v| v[0] as f64).unwrap_or(f64::NAN)
+}
+
+impl Agent {
+    pub fn new(cfg: &Config, obs_dim: usize, act_dim: usize) -> Self {
+        let plain = Device::flex();
+        plain.seed(cfg.seed);
+        let device = plain.clone().autodiff();
+        let h = &cfg.network.hidden;
+        let actor = Actor::new(obs_dim, act_dim, h, &device);
+        let critic1 = Critic::new(obs_dim, act_dim, h, &device);
+        let critic2 = Critic::new(obs_dim, act_dim, h, &device);
+        Agent {
+            actor_target: Actor { mlp: actor.mlp.plain_copy(&plain) },
+            critic1_target: Critic { mlp: critic1.mlp.plain_copy(&plain) },
+            critic2_target: Critic { mlp: critic2.mlp.plain_copy(&plain) },
+            actor,
+            critic1,
+            critic2,
+            actor_opt: AdamConfig::new().init(),
+            critic1_opt: AdamConfig::new().init(),
+            critic2_opt: AdamConfig::new().init(),
+            cfg: cfg.clone(),
+            device,
+            plain,
+            obs_dim,
+            act_dim,
+            updates: 0,
+            rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x7d3_7a26e7),
+            noise: Vec::new(),
+        }
+    }
+
+    /// Updates done so far.
+    pub fn updates(&self) -> u64 {
+        self.updates
+    }
+
+    /// The rows of agent and expert transitions each online update takes.
+    pub fn batch_sizes(&self) -> BatchSizes {
+        let b = self.cfg.online.batch_size;
+        match (self.cfg.awet.enabled, self.cfg.preset) {
+            (false, _) => BatchSizes { agent: b, expert: 0 },
+            (true, Preset::Paper) => BatchSizes { agent: b, expert: b },
+            (true, Preset::Reference) => {
+                let n_e = (b as f64 * self.cfg.awet.c_e).floor() as usize;
+                BatchSizes { agent: (b as f64 * (1.0 - self.cfg.awet.c_e)).floor() as usize, expert: n_e }
+            }
+        }
+    }
+
+    /// The current policy as plain weights, for rollouts, evaluation and saving.
+    pub fn policy(&self) -> MlpPolicy {
+        MlpPolicy::from_layers(self.actor.mlp.export())
+    }
+
+    fn states(&self, b: &Batch, next: bool, device: &Device) -> Tensor<2> {
+        matrix(if next { &b.next_obs } else { &b.obs }, b.len, self.obs_dim, device)
+    }
+    fn actions(&self, b: &Batch, device: &Device) -> Tensor<2> {
+        matrix(&b.act, b.len, self.act_dim, device)
+    }
+
+    /// Critic pre-training (eq. 2) on D_E for `steps` steps; then the targets copy the critics.
+    /// Returns the last step's losses.
+    pub fn pretrain_critics(&mut self, expert: &ExpertBuffer, steps: usize, rng: &mut ChaCha8Rng, mut progress: impl FnMut(usize)) -> [f64; 2] {
+        let (n, lr, lambda1) = (self.cfg.offline.batch_size, self.cfg.network.lr, self.cfg.offline.lambda1);
+        let mut batch = Batch::default();
+        let mut last = [f64::NAN; 2];
+        for step in 0..steps {
+            expert.sample_into(rng, n, &mut batch);
+            let (s, a) = (self.states(&batch, false, &self.device), self.actions(&batch, &self.device));
+            let q_e = matrix(&batch.q_e, n, 1, &self.device);
+            let l1 = awet::critic_pretrain_loss(
+                (self.critic1.forward(s.clone(), a.clone()) - q_e.clone()).square().mean(),
+                self.critic1.mlp.l2(),
+                lambda1,
+            );
+            let l2 = awet::critic_pretrain_loss((self.critic2.forward(s, a) - q_e).square().mean(), self.critic2.mlp.l2(), lambda1);
+            let mut grads = (l1.clone() + l2.clone()).backward();
+            let g1 = GradientsParams::from_module(&mut grads, &self.critic1);
+            let g2 = GradientsParams::from_module(&mut grads, &self.critic2);
+            self.critic1 = self.critic1_opt.step(lr, self.critic1.clone(), g1);
+            self.critic2 = self.critic2_opt.step(lr, self.critic2.clone(), g2);
+            if step + 1 == steps {
+                last = [scalar(l1), scalar(l2)];
+            }
+            progress(step + 1);
+        }
+        self.critic1_target = Critic { mlp: self.critic1.mlp.plain_copy(&self.plain) };
+        self.critic2_target = Critic { mlp: self.critic2.mlp.plain_copy(&self.plain) };
+        last
+    }
+
+    /// Actor pre-training (eq. 5, or the reference's form) on D_E; then the target copies the
+    /// actor. Returns the last step's loss.
+    pub fn pretrain_actor(&mut self, expert: &ExpertBuffer, steps: usize, rng: &mut ChaCha8Rng, mut progress: impl FnMut(usize)) -> f64 {
+        let (n, lr) = (self.cfg.offline.batch_size, self.cfg.network.lr);
+        let (c_l, lambda2) = (self.cfg.awet.c_l, self.cfg.offline.lambda2);
+        let mut batch = Batch::default();
+        let mut last = f64::NAN;
+        for step in 0..steps {
+            expert.sample_into(rng, n, &mut batch);
+            let (s, a) = (self.states(&batch, false, &self.device), self.actions(&batch, &self.device));
+            let mu = self.actor.forward(s.clone());
+            let loss = match self.cfg.preset {
+                Preset::Paper => {
+                    let q = self.critic1.forward(s.clone(), mu.clone()).min_pair(self.critic2.forward(s, mu.clone()));
+                    let l_bc = (mu - a).square().sum_dim(1).mean();
+                    awet::actor_pretrain_loss_paper(q.mean(), l_bc, self.actor.mlp.l2(), c_l, lambda2)
+                }
+                Preset::Reference => {
+                    let q1 = self.critic1.forward(s, mu.clone()).mean();
+                    awet::actor_pretrain_loss_reference(q1, (mu - a).square().mean())
+                }
+            };
+            let mut grads = loss.backward();
+            let g = GradientsParams::from_module(&mut grads, &self.actor);
+            self.actor = self.actor_opt.step(lr, self.actor.clone(), g);
+            if step + 1 == steps {
+                last = scalar(loss);
+            }
+            progress(step + 1);
+        }
+        self.actor_target = Actor { mlp: self.actor.mlp.plain_copy(&self.plain) };
+        last
+    }
+
+    /// One online update (spec §3): critics every call, the actor and the targets every
+    /// `policy_delay` calls. `expert` is ignored (and may be empty) when AWET is off.
+    ///
+    /// # Shapes
+    /// `agent`: [`BatchSizes::agent`] rows, `expert`: [`BatchSizes::expert`] rows.
+    pub fn update(&mut self, agent: &Batch, expert: &Batch) -> UpdateMetrics {
+        let on = self.cfg.online.clone();
+        let aw = self.cfg.awet.clone();
+        let (dev, plain) = (self.device.clone(), self.plain.clone());
+        let n_a = agent.len;
+
+        // TD3 target on B_A, on the plain device: no graph.
+        self.noise.clear();
+        match Normal::new(0.0f32, on.target_noise as f32) {
+            Ok(normal) => self.noise.extend((0..n_a * self.act_dim).map(|_| normal.sample(&mut self.rng))),
+            Err(_) => self.noise.resize(n_a * self.act_dim, 0.0),
+        }
+        let s2 = self.states(agent, true, &plain);
+        let a2 = awet::target_action(self.actor_target.forward(s2.clone()), matrix(&self.noise, n_a, self.act_dim, &plain), on.target_noise_clip);
+        let y = awet::td3_target(
+            matrix(&agent.rew, n_a, 1, &plain),
+            matrix(&agent.done, n_a, 1, &plain),
+            self.critic1_target.forward(s2.clone(), a2.clone()),
+            self.critic2_target.forward(s2, a2),
+            on.gamma,
+        );
+
+        let (s_a, a_a) = (self.states(agent, false, &dev), self.actions(agent, &dev));
+        let q1_a = self.critic1.forward(s_a.clone(), a_a.clone());
+        let q2_a = self.critic2.forward(s_a.clone(), a_a);
+        let l_ba = [(q1_a.clone() - y.clone()).square().mean(), (q2_a.clone() - y).square().mean()];
+        let q_means_a = [scalar(q1_a.mean()), scalar(q2_a.mean())];
+
+        let mut m = UpdateMetrics::default();
+        let (loss1, loss2, total) = if !aw.enabled {
+            m.q_agent = q_means_a[0].min(q_means_a[1]);
+            let [l1, l2] = l_ba;
+            (l1.clone(), l2.clone(), l1 + l2)
+        } else {
+            let n_e = expert.len;
+            let (s_e, a_e) = (self.states(expert, false, &dev), self.actions(expert, &dev));
+            let q_e = matrix(&expert.q_e, n_e, 1, &dev);
+            let q1_e = self.critic1.forward(s_e.clone(), a_e.clone());
+            let q2_e = self.critic2.forward(s_e, a_e);
+            let q_means_e = [scalar(q1_e.clone().mean()), scalar(q2_e.clone().mean())];
+            let l_be = [(q1_e - q_e.clone()).square().mean(), (q2_e - q_e).square().mean()];
+            // A_A from the critic whose mean Q on B_A is the lowest.
+            let k = if q_means_a[0] <= q_means_a[1] { 0 } else { 1 };
+            (m.q_agent, m.q_expert) = (q_means_a[k], q_means_e[k]);
+            let adv: Option<AgentAdvantage> = match aw.advantage {
+                Advantage::Eq7 => Some(awet::agent_advantage(m.q_agent, m.q_expert)),
+                Advantage::LossRatio => Some(awet::agent_advantage_loss_ratio(scalar(l_ba[k].clone()), scalar(l_be[k].clone()))),
+                Advantage::Softmax => Some(awet::agent_advantage_softmax(m.q_agent, m.q_expert)),
+                Advantage::None => None,
+            };
+            if let Some(a) = adv {
+                (m.a_a, m.a_a_out_of_range) = (a.value, a.out_of_range);
+            }
+            let w = adv.map(|a| a.value);
+            let c_clip = aw.clip.then_some(aw.c_clip);
+            match self.cfg.preset {
+                Preset::Paper => {
+                    let [lba1, lba2] = l_ba;
+                    let [lbe1, lbe2] = l_be;
+                    let l1 = awet::critic_loss_paper(lba1, lbe1, w, c_clip);
+                    let l2 = awet::critic_loss_paper(lba2, lbe2, w, c_clip);
+                    (l1.clone(), l2.clone(), l1 + l2)
+                }
+                Preset::Reference => {
+                    let [lba1, lba2] = l_ba;
+                    let [lbe1, lbe2] = l_be;
+                    let l = awet::critic_loss_reference(lba1 + lba2, lbe1 + lbe2, w, aw.c_e, c_clip);
+                    (l.clone(), l.clone(), l)
+                }
+            }
+        };
+        m.critic_loss = [scalar(loss1), scalar(loss2)];
+        let mut grads = total.backward();
+        let g1 = GradientsParams::from_module(&mut grads, &self.critic1);
+        let g2 = GradientsParams::from_module(&mut grads, &self.critic2);
+        let lr = self.cfg.network.lr;
+        self.critic1 = self.critic1_opt.step(lr, self.critic1.clone(), g1);
+        self.critic2 = self.critic2_opt.step(lr, self.critic2.clone(), g2);
+        self.updates += 1;
+
+        if self.updates % on.policy_delay as u64 == 0 {
+            let mu_a = self.actor.forward(s_a.clone());
+            let loss = if !aw.enabled {
+                self.critic1.forward(s_a, mu_a).mean().neg()
+            } else {
+                let (s_e, a_e) = (self.states(expert, false, &dev), self.actions(expert, &dev));
+                let mu_e = self.actor.forward(s_e.clone());
+                match self.cfg.preset {
+                    Preset::Paper => {
+                        let l_qa = self.critic1.forward(s_a.clone(), mu_a.clone()).min_pair(self.critic2.forward(s_a, mu_a)).mean();
+                        let l_qe = self.critic1.forward(s_e.clone(), mu_e.clone()).min_pair(self.critic2.forward(s_e, mu_e.clone())).mean();
+                        let l_bc = (mu_e - a_e).square().sum_dim(1).mean();
+                        awet::actor_loss_paper(l_qa, l_qe, l_bc, aw.c_l)
+                    }
+                    Preset::Reference => {
+                        let q1_a = self.critic1.forward(s_a, mu_a).mean();
+                        let q1_e = self.critic1.forward(s_e, mu_e.clone()).mean();
+                        awet::actor_loss_reference(q1_a, q1_e, (mu_e - a_e).square().mean(), aw.c_e, expert.len)
+                    }
+                }
+            };
+            m.actor_loss = Some(scalar(loss.clone()));
+            let mut grads = loss.backward();
+            let g = GradientsParams::from_module(&mut grads, &self.actor);
+            self.actor = self.actor_opt.step(lr, self.actor.clone(), g);
+
+            let tau = on.tau;
+            self.actor_target.mlp.soft_update(&self.actor.mlp, tau);
+            self.critic1_target.mlp.soft_update(&self.critic1.mlp, tau);
+            self.critic2_target.mlp.soft_update(&self.critic2.mlp, tau);
+        }
+        m
+    }
+}

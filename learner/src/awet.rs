@@ -1,0 +1,282 @@
+//! AWET's equations (Mohtasib et al. 2022; spec §2–§4), one function each, with no I/O, logging
+//! or configuration. Tensors: `[batch, 1]` columns unless said otherwise; losses are `[1]`.
+
+use burn::tensor::Tensor;
+
+/// Monte-Carlo returns of one episode, backwards (eq. 1).
+///
+/// ```text
+/// Q_E(s_t, a_t) = r_t + γ (1 − d_t) Q_E(s_{t+1}, a_{t+1}),    Q_E = r at the last step     (1)
+/// ```
+pub fn mc_returns(rewards: &[f64], dones: &[bool], gamma: f64) -> Vec<f64> {
+    let mut q = vec![0.0; rewards.len()];
+    let mut next = 0.0;
+    for t in (0..rewards.len()).rev() {
+        let last = t + 1 == rewards.len();
+        q[t] = if last { rewards[t] } else { rewards[t] + gamma * (1.0 - dones[t] as u8 as f64) * next };
+        next = q[t];
+    }
+    q
+}
+
+/// TD3's target action with clipped smoothing noise (spec §3).
+///
+/// ```text
+/// a' = clip(μθ'(s') + clip(ε, −c, c), −1, 1),    ε ~ N(0, σ̃)
+/// ```
+/// # Shapes
+/// `mu_next`, `noise`: `[batch, act]`
+pub fn target_action(mu_next: Tensor<2>, noise: Tensor<2>, c: f64) -> Tensor<2> {
+    (mu_next + noise.clamp(-c, c)).clamp(-1.0, 1.0)
+}
+
+/// TD3's clipped double-Q target (spec §3), computed without gradient.
+///
+/// ```text
+/// y = r + γ (1 − d) min_i Q_φ'i(s', a')
+/// ```
+pub fn td3_target(r: Tensor<2>, done: Tensor<2>, q1_next: Tensor<2>, q2_next: Tensor<2>, gamma: f64) -> Tensor<2> {
+    let not_done = done.neg().add_scalar(1.0);
+    (r + not_done.mul(q1_next.min_pair(q2_next)).mul_scalar(gamma)).detach()
+}
+
+/// The agent advantage of one update, with its diagnostics.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AgentAdvantage {
+    /// The weight used, in `[0, 1]`.
+    pub value: f64,
+    /// The ratio before guarding and clamping.
+    pub raw: f64,
+    /// The raw ratio was outside `[0, 1]`, or its denominator was near 0.
+    pub out_of_range: bool,
+}
+
+/// Denominators smaller than this (in absolute value) give `A_A = 0.5`.
+pub const ADVANTAGE_EPS: f64 = 1e-8;
+
+/// Agent advantage (eq. 7) from the batch means of the critic with the lowest mean Q, as plain
+/// numbers (no gradient flows through it).
+///
+/// ```text
+/// A_A = mean_{B_A} Q(s, a) / (mean_{B_A} Q(s, a) + mean_{B_E} Q(s, a))                        (7)
+/// ```
+/// The paper assumes all rewards share one sign (here all are ≤ 0). A denominator within
+/// [`ADVANTAGE_EPS`] of 0 gives 0.5; a ratio outside `[0, 1]` is clamped and flagged.
+pub fn agent_advantage(q_agent: f64, q_expert: f64) -> AgentAdvantage {
+    ratio(q_agent, q_agent + q_expert)
+}
+
+/// The Table III alternative: the agent's share of the two TD losses, `L_BA / (L_BA + L_BE)`.
+pub fn agent_advantage_loss_ratio(l_ba: f64, l_be: f64) -> AgentAdvantage {
+    ratio(l_ba, l_ba + l_be)
+}
+
+/// The Table III alternative: a softmax of the mean Qs, `e^{Q_A} / (e^{Q_A} + e^{Q_E})`.
+pub fn agent_advantage_softmax(q_agent: f64, q_expert: f64) -> AgentAdvantage {
+    // Shifted by the larger mean, so neither exponential overflows.
+    let m = q_agent.max(q_expert);
+    ratio((q_agent - m).exp(), (q_agent - m).exp() + (q_expert - m).exp())
+}
+
+fn ratio(num: f64, den: f64) -> AgentAdvantage {
+    if !num.is_finite() || !den.is_finite() || den.abs() < ADVANTAGE_EPS {
+        return AgentAdvantage { value: 0.5, raw: f64::NAN, out_of_range: true };
+    }
+    let raw = num / den;
+    AgentAdvantage { value: raw.clamp(0.0, 1.0), raw, out_of_range: !(0.0..=1.0).contains(&raw) }
+}
+
+/// A loss clipped to `[lo, hi]`: its value is clamped and its gradient is zero outside.
+pub fn clip_loss(loss: Tensor<1>, lo: f64, hi: f64) -> Tensor<1> {
+    loss.clamp(lo, hi)
+}
+
+/// The paper's critic loss for one critic (eq. 11), from its TD loss on B_A (eq. 8) and its
+/// Monte-Carlo loss on B_E (eq. 10).
+///
+/// ```text
+/// L_φi = A_A · clip(L_BA,i, −C_clip, C_clip) + (1 − A_A) · L_BE,i                            (11)
+/// AA off:     clip(L_BA,i) + L_BE,i;        C_clip off: no clip
+/// ```
+pub fn critic_loss_paper(l_ba: Tensor<1>, l_be: Tensor<1>, a_a: Option<f64>, c_clip: Option<f64>) -> Tensor<1> {
+    let l_ba = match c_clip {
+        Some(c) => clip_loss(l_ba, -c, c),
+        None => l_ba,
+    };
+    match a_a {
+        Some(w) => l_ba.mul_scalar(w) + l_be.mul_scalar(1.0 - w),
+        None => l_ba + l_be,
+    }
+}
+
+/// The reference code's critic loss (spec §4), from the TD and Monte-Carlo losses summed over
+/// both critics.
+///
+/// ```text
+/// L = A_A (1 − C_e) clip(Σ_i MSE_i(B_A), 0, C_clip) + (1 − A_A) C_e Σ_i MSE_i(B_E)
+/// AA off: (1 − C_e) clip(L_A) + C_e L_E
+/// ```
+pub fn critic_loss_reference(l_a: Tensor<1>, l_e: Tensor<1>, a_a: Option<f64>, c_e: f64, c_clip: Option<f64>) -> Tensor<1> {
+    let l_a = match c_clip {
+        Some(c) => clip_loss(l_a, 0.0, c),
+        None => l_a,
+    };
+    let (wa, we) = match a_a {
+        Some(w) => (w * (1.0 - c_e), (1.0 - w) * c_e),
+        None => (1.0 - c_e, c_e),
+    };
+    l_a.mul_scalar(wa) + l_e.mul_scalar(we)
+}
+
+/// The paper's actor loss (eq. 14).
+///
+/// ```text
+/// L_θ = −(1 − C_l) L_QE + C_l L_BC − L_QA                                                     (14)
+/// L_QA = mean_{B_A} min_i Q_φi(s, μθ(s)),  L_QE = mean_{B_E} min_i Q_φi(s, μθ(s)),
+/// L_BC = mean_{B_E} ‖μθ(s) − a‖²
+/// ```
+pub fn actor_loss_paper(l_qa: Tensor<1>, l_qe: Tensor<1>, l_bc: Tensor<1>, c_l: f64) -> Tensor<1> {
+    l_qe.mul_scalar(-(1.0 - c_l)) + l_bc.mul_scalar(c_l) - l_qa
+}
+
+/// The reference code's actor loss (spec §4), with critic 1 only.
+///
+/// ```text
+/// L = 1e-3 (1 − C_e) (−mean Q1(s_a, μ(s_a))) + C_e (1e-3 (−mean Q1(s_e, μ(s_e))) + MSE(μ(s_e), a_e) / N_e)
+/// ```
+/// `mse_e` averages over batch and action dimensions.
+pub fn actor_loss_reference(q1_agent: Tensor<1>, q1_expert: Tensor<1>, mse_e: Tensor<1>, c_e: f64, n_e: usize) -> Tensor<1> {
+    q1_agent.mul_scalar(-1e-3 * (1.0 - c_e)) + (q1_expert.mul_scalar(-1e-3) + mse_e.div_scalar(n_e as f64)).mul_scalar(c_e)
+}
+
+/// Critic pre-training (eq. 2) for one critic.
+///
+/// ```text
+/// L_φi = mean_{B_E} (Q_φi(s, a) − Q_E(s, a))² + λ1 · L2(φi)                                   (2)
+/// ```
+pub fn critic_pretrain_loss(mse: Tensor<1>, l2: Tensor<1>, lambda1: f64) -> Tensor<1> {
+    mse + l2.mul_scalar(lambda1)
+}
+
+/// Actor pre-training (eq. 4, 5).
+///
+/// ```text
+/// L_θ = −(1 − C_l) L_Q + C_l L_BC + λ2 · L2(θ),   L_Q = mean_{B_E} min_i Q_φi(s, μθ(s))        (5)
+/// ```
+pub fn actor_pretrain_loss_paper(l_q: Tensor<1>, l_bc: Tensor<1>, l2: Tensor<1>, c_l: f64, lambda2: f64) -> Tensor<1> {
+    l_q.mul_scalar(-(1.0 - c_l)) + l_bc.mul_scalar(c_l) + l2.mul_scalar(lambda2)
+}
+
+/// The reference code's actor pre-training: `1e-3 (−mean Q1(s, μ(s))) + MSE(μ(s), a) / 100`
+/// (`C_l` and the L2 term have no effect there).
+pub fn actor_pretrain_loss_reference(q1: Tensor<1>, mse: Tensor<1>) -> Tensor<1> {
+    q1.mul_scalar(-1e-3) + mse.div_scalar(100.0)
+}
+
+/// Polyak averaging of one target parameter (spec §3).
+///
+/// ```text
+/// φ' ← (1 − τ) φ' + τ φ
+/// ```
+pub fn polyak<const D: usize>(target: Tensor<D>, source: Tensor<D>, tau: f64) -> Tensor<D> {
+    target.mul_scalar(1.0 - tau) + source.mul_scalar(tau)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::{Device, TensorData};
+
+    fn col(v: &[f32], d: &Device) -> Tensor<2> {
+        Tensor::from_data(TensorData::new(v.to_vec(), [v.len(), 1]), d)
+    }
+    fn scalar(t: Tensor<1>) -> f64 {
+        t.into_data().try_to_vec::<f32>().map(|v| v[0] as f64).unwrap_or(f64::NAN)
+    }
+    fn values(t: Tensor<2>) -> Vec<f32> {
+        t.into_data().try_to_vec::<f32>().unwrap_or_default()
+    }
+
+    /// Eq. 1 by hand, γ = 0.5: rewards [−1, −2, −4] give [−1 − 0.5·4, −2 − 0.5·4, −4] with the
+    /// middle step's return −4; a `done` stops the bootstrap.
+    #[test]
+    fn monte_carlo_returns() {
+        assert_eq!(mc_returns(&[-1.0, -2.0, -4.0], &[false; 3], 0.5), vec![-3.0, -4.0, -4.0]);
+        assert_eq!(mc_returns(&[-1.0, -2.0, -4.0], &[false, true, false], 0.5), vec![-2.0, -2.0, -4.0]);
+    }
+
+    /// The TD3 target: min of the two target critics, not bootstrapped where done, and the
+    /// smoothing noise clipped at c before the action is clipped to [−1, 1].
+    #[test]
+    fn td3_target_by_hand() {
+        let d = Device::flex();
+        let y = td3_target(col(&[-1.0, -1.0], &d), col(&[0.0, 1.0], &d), col(&[-2.0, -3.0], &d), col(&[-4.0, -1.0], &d), 0.5);
+        assert_eq!(values(y), vec![-1.0 + 0.5 * -4.0, -1.0]);
+        let a = target_action(col(&[0.9, 0.0, -0.2], &d), col(&[0.3, -2.0, 0.1], &d), 0.5);
+        assert_eq!(values(a), vec![1.0, -0.5, -0.1]);
+    }
+
+    /// Eq. 7 on hand values, its guard near a zero denominator and the out-of-range flag.
+    #[test]
+    fn agent_advantage_and_guard() {
+        let a = agent_advantage(-30.0, -10.0);
+        assert!((a.value - 0.75).abs() < 1e-12 && !a.out_of_range);
+        let g = agent_advantage(1e-10, -1e-10);
+        assert_eq!((g.value, g.out_of_range), (0.5, true));
+        let o = agent_advantage(-3.0, 1.0);
+        assert_eq!((o.value, o.out_of_range), (1.0, true));
+        assert!((agent_advantage_loss_ratio(1.0, 3.0).value - 0.25).abs() < 1e-12);
+        assert!((agent_advantage_softmax(0.0, 0.0).value - 0.5).abs() < 1e-12);
+        assert!((agent_advantage_softmax(-1000.0, -1001.0).value - 1.0 / (1.0 + (-1f64).exp())).abs() < 1e-12);
+    }
+
+    /// The clipped TD loss has zero gradient once it exceeds C_clip, and gradient 1 below.
+    #[test]
+    fn clipped_loss_gradient() {
+        let d = Device::flex().autodiff();
+        for (value, want) in [(5.0f32, 0.0f32), (0.5, 1.0)] {
+            let x = Tensor::<1>::from_data(TensorData::new(vec![value], [1]), &d).require_grad();
+            let loss = critic_loss_paper(x.clone(), x.clone().mul_scalar(0.0), None, Some(1.0));
+            let grads = loss.backward();
+            let g = x.grad(&grads).map(|g| g.into_data().try_to_vec::<f32>().unwrap_or_default());
+            assert_eq!(g, Some(vec![want]), "value {value}");
+        }
+    }
+
+    /// Eq. 11 and the reference critic loss on hand numbers.
+    #[test]
+    fn critic_losses_by_hand() {
+        let d = Device::flex();
+        let t = |v: f32| Tensor::<1>::from_data(TensorData::new(vec![v], [1]), &d);
+        assert!((scalar(critic_loss_paper(t(4.0), t(2.0), Some(0.25), Some(3.0))) - (0.25 * 3.0 + 0.75 * 2.0)).abs() < 1e-6);
+        assert!((scalar(critic_loss_paper(t(4.0), t(2.0), None, None)) - 6.0).abs() < 1e-6);
+        let r = critic_loss_reference(t(4.0), t(2.0), Some(0.5), 0.4, Some(3.0));
+        assert!((scalar(r) - (0.5 * 0.6 * 3.0 + 0.5 * 0.4 * 2.0)).abs() < 1e-6);
+        assert!((scalar(critic_loss_reference(t(4.0), t(2.0), None, 0.4, None)) - (0.6 * 4.0 + 0.4 * 2.0)).abs() < 1e-6);
+    }
+
+    /// Eq. 14, the reference actor loss and both pre-training losses on hand numbers.
+    #[test]
+    fn actor_losses_by_hand() {
+        let d = Device::flex();
+        let t = |v: f32| Tensor::<1>::from_data(TensorData::new(vec![v], [1]), &d);
+        let p = actor_loss_paper(t(-10.0), t(-4.0), t(0.5), 0.8);
+        assert!((scalar(p) - (-(0.2) * -4.0 + 0.8 * 0.5 + 10.0)).abs() < 1e-5);
+        let r = actor_loss_reference(t(-10.0), t(-4.0), t(0.5), 0.4, 40);
+        assert!((scalar(r) - (1e-3 * 0.6 * 10.0 + 0.4 * (1e-3 * 4.0 + 0.5 / 40.0))).abs() < 1e-6);
+        let pre = actor_pretrain_loss_paper(t(-4.0), t(0.5), t(2.0), 0.9, 0.005);
+        assert!((scalar(pre) - (0.1 * 4.0 + 0.9 * 0.5 + 0.01)).abs() < 1e-6);
+        let pre_r = actor_pretrain_loss_reference(t(-4.0), t(0.5));
+        assert!((scalar(pre_r) - (4e-3 + 0.005)).abs() < 1e-7);
+        let c = critic_pretrain_loss(t(1.5), t(2.0), 0.005);
+        assert!((scalar(c) - 1.51).abs() < 1e-6);
+    }
+
+    /// Polyak averaging: τ = 0.25 moves a quarter of the way.
+    #[test]
+    fn polyak_by_hand() {
+        let d = Device::flex();
+        let p = polyak(col(&[0.0, 4.0], &d), col(&[4.0, 0.0], &d), 0.25);
+        assert_eq!(values(p), vec![1.0, 3.0]);
+    }
+}

@@ -1,0 +1,221 @@
+//! The two replay buffers: D_E, the expert demonstrations with their Monte-Carlo returns Q_E
+//! (eq. 1), and D_A, a ring of the agent's kept transitions. Both sample uniformly, seeded, into
+//! a reused [`Batch`] of contiguous rows, so sampling allocates nothing.
+
+use awet_common::demos::DemoSet;
+use rand::Rng;
+
+use crate::awet::mc_returns;
+
+/// A batch of transitions, row-major, reused between updates.
+#[derive(Debug, Clone, Default)]
+pub struct Batch {
+    pub len: usize,
+    /// `[len, obs_dim]`
+    pub obs: Vec<f32>,
+    /// `[len, act_dim]`, normalized
+    pub act: Vec<f32>,
+    /// `[len]`
+    pub rew: Vec<f32>,
+    /// `[len, obs_dim]`
+    pub next_obs: Vec<f32>,
+    /// `[len]`: 1 where the MDP terminated
+    pub done: Vec<f32>,
+    /// `[len]`: Monte-Carlo return (expert batches only)
+    pub q_e: Vec<f32>,
+}
+
+/// Transitions stored column by column.
+#[derive(Debug, Clone)]
+struct Store {
+    obs_dim: usize,
+    act_dim: usize,
+    obs: Vec<f32>,
+    act: Vec<f32>,
+    rew: Vec<f32>,
+    next_obs: Vec<f32>,
+    done: Vec<f32>,
+    q_e: Vec<f32>,
+}
+
+impl Store {
+    fn with_capacity(obs_dim: usize, act_dim: usize, n: usize) -> Self {
+        Store {
+            obs_dim,
+            act_dim,
+            obs: Vec::with_capacity(n * obs_dim),
+            act: Vec::with_capacity(n * act_dim),
+            rew: Vec::with_capacity(n),
+            next_obs: Vec::with_capacity(n * obs_dim),
+            done: Vec::with_capacity(n),
+            q_e: Vec::with_capacity(n),
+        }
+    }
+
+    fn copy_row(&self, i: usize, out: &mut Batch, k: usize) {
+        let (o, a) = (self.obs_dim, self.act_dim);
+        out.obs[k * o..(k + 1) * o].copy_from_slice(&self.obs[i * o..(i + 1) * o]);
+        out.next_obs[k * o..(k + 1) * o].copy_from_slice(&self.next_obs[i * o..(i + 1) * o]);
+        out.act[k * a..(k + 1) * a].copy_from_slice(&self.act[i * a..(i + 1) * a]);
+        out.rew[k] = self.rew[i];
+        out.done[k] = self.done[i];
+        out.q_e[k] = self.q_e.get(i).copied().unwrap_or(0.0);
+    }
+
+    fn sample_into(&self, len: usize, rng: &mut impl Rng, n: usize, out: &mut Batch) {
+        out.len = n;
+        out.obs.resize(n * self.obs_dim, 0.0);
+        out.next_obs.resize(n * self.obs_dim, 0.0);
+        out.act.resize(n * self.act_dim, 0.0);
+        out.rew.resize(n, 0.0);
+        out.done.resize(n, 0.0);
+        out.q_e.resize(n, 0.0);
+        for k in 0..n {
+            self.copy_row(rng.random_range(0..len), out, k);
+        }
+    }
+}
+
+/// D_E: the expert transitions and their Monte-Carlo returns.
+#[derive(Debug, Clone)]
+pub struct ExpertBuffer {
+    store: Store,
+    /// Observations of each episode, `[episode][T, obs_dim]` (f64, for the DTW check).
+    pub episodes: Vec<Vec<f64>>,
+}
+
+impl ExpertBuffer {
+    /// Builds D_E from `count` episodes of `demos`, chosen at random with `rng` (not the first
+    /// `count`, which the reference code always takes), with Q_E by eq. 1.
+    pub fn new(demos: &DemoSet, count: usize, gamma: f64, rng: &mut impl Rng) -> Self {
+        let starts: Vec<usize> = demos
+            .episode_lengths
+            .iter()
+            .scan(0, |acc, &l| {
+                let s = *acc;
+                *acc += l;
+                Some(s)
+            })
+            .collect();
+        let mut chosen: Vec<usize> = (0..demos.episodes()).collect();
+        // Partial Fisher–Yates: the first `count` are a uniform subset.
+        let count = count.min(chosen.len());
+        for i in 0..count {
+            let j = rng.random_range(i..chosen.len());
+            chosen.swap(i, j);
+        }
+        chosen.truncate(count);
+        chosen.sort_unstable();
+        let total: usize = chosen.iter().map(|&e| demos.episode_lengths[e]).sum();
+        let (od, ad) = (demos.obs_dim, demos.act_dim);
+        let mut store = Store::with_capacity(od, ad, total);
+        let mut episodes = Vec::with_capacity(count);
+        for &e in &chosen {
+            let (s, l) = (starts[e], demos.episode_lengths[e]);
+            let rew = &demos.rewards[s..s + l];
+            let done: Vec<bool> = demos.terminations[s..s + l].to_vec();
+            let q = mc_returns(rew, &done, gamma);
+            store.obs.extend(demos.observations[s * od..(s + l) * od].iter().map(|&v| v as f32));
+            store.next_obs.extend(demos.next_observations[s * od..(s + l) * od].iter().map(|&v| v as f32));
+            store.act.extend(demos.actions[s * ad..(s + l) * ad].iter().map(|&v| v as f32));
+            store.rew.extend(rew.iter().map(|&v| v as f32));
+            store.done.extend(done.iter().map(|&d| d as u8 as f32));
+            store.q_e.extend(q.iter().map(|&v| v as f32));
+            episodes.push(demos.observations[s * od..(s + l) * od].to_vec());
+        }
+        ExpertBuffer { store, episodes }
+    }
+
+    pub fn len(&self) -> usize {
+        self.store.rew.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    pub fn sample_into(&self, rng: &mut impl Rng, n: usize, out: &mut Batch) {
+        self.store.sample_into(self.len(), rng, n, out);
+    }
+
+    /// Mean Monte-Carlo return over D_E.
+    pub fn mean_q_e(&self) -> f64 {
+        self.store.q_e.iter().map(|&v| v as f64).sum::<f64>() / self.len().max(1) as f64
+    }
+}
+
+/// D_A: a ring buffer of the agent's kept transitions.
+#[derive(Debug, Clone)]
+pub struct AgentBuffer {
+    store: Store,
+    capacity: usize,
+    /// Next slot to write.
+    head: usize,
+    len: usize,
+}
+
+impl AgentBuffer {
+    pub fn new(obs_dim: usize, act_dim: usize, capacity: usize) -> Self {
+        let mut store = Store::with_capacity(obs_dim, act_dim, capacity);
+        store.obs.resize(capacity * obs_dim, 0.0);
+        store.next_obs.resize(capacity * obs_dim, 0.0);
+        store.act.resize(capacity * act_dim, 0.0);
+        store.rew.resize(capacity, 0.0);
+        store.done.resize(capacity, 0.0);
+        AgentBuffer { store, capacity, head: 0, len: 0 }
+    }
+
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// Appends one transition, overwriting the oldest when full.
+    pub fn push(&mut self, obs: &[f64], act: &[f64], rew: f64, next_obs: &[f64], done: bool) {
+        let (o, a, i) = (self.store.obs_dim, self.store.act_dim, self.head);
+        for (d, s) in self.store.obs[i * o..(i + 1) * o].iter_mut().zip(obs) {
+            *d = *s as f32;
+        }
+        for (d, s) in self.store.next_obs[i * o..(i + 1) * o].iter_mut().zip(next_obs) {
+            *d = *s as f32;
+        }
+        for (d, s) in self.store.act[i * a..(i + 1) * a].iter_mut().zip(act) {
+            *d = *s as f32;
+        }
+        self.store.rew[i] = rew as f32;
+        self.store.done[i] = done as u8 as f32;
+        self.head = (self.head + 1) % self.capacity;
+        self.len = (self.len + 1).min(self.capacity);
+    }
+
+    pub fn sample_into(&self, rng: &mut impl Rng, n: usize, out: &mut Batch) {
+        self.store.sample_into(self.len, rng, n, out);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    /// The ring keeps the newest `capacity` transitions.
+    #[test]
+    fn ring_overwrites_oldest() {
+        let mut b = AgentBuffer::new(1, 1, 3);
+        for i in 0..5 {
+            b.push(&[i as f64], &[0.0], -(i as f64), &[0.0], false);
+        }
+        assert_eq!(b.len(), 3);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        let mut batch = Batch::default();
+        b.sample_into(&mut rng, 200, &mut batch);
+        let mut seen: Vec<i64> = batch.obs.iter().map(|&v| v as i64).collect();
+        seen.sort_unstable();
+        seen.dedup();
+        assert_eq!(seen, vec![2, 3, 4]);
+        assert!(batch.rew.iter().zip(&batch.obs).all(|(r, o)| *r == -*o));
+    }
+}

@@ -1,0 +1,214 @@
+//! The learner's configuration: a TOML file (every field required and documented in
+//! `deploy/configs/*.toml`), `--set key=value` overrides on dotted paths, and one validation
+//! pass that names the offending field. Past [`Config::load`] the rest of the program trusts it.
+
+use std::path::{Path, PathBuf};
+
+use awet_common::dtw::ThresholdVariant;
+use awet_common::tasks::TaskName;
+use serde::{Deserialize, Serialize};
+
+/// The base algorithm AWET wraps. (DDPG and SAC are not built yet.)
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Algo {
+    Td3,
+}
+
+/// Which form of the losses: the paper's equations or the reference code's (spec §4).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Preset {
+    Paper,
+    Reference,
+}
+
+/// The agent-advantage weighting of the critic loss (spec §3, Table III).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Advantage {
+    /// Eq. 7: `A_A = mean Q(B_A) / (mean Q(B_A) + mean Q(B_E))`.
+    Eq7,
+    /// AA off: the two critic losses weighted equally.
+    None,
+    /// `L_BA / (L_BA + L_BE)`.
+    LossRatio,
+    /// `e^{Q_A} / (e^{Q_A} + e^{Q_E})`.
+    Softmax,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    pub task: TaskName,
+    pub seed: u64,
+    pub algo: Algo,
+    pub preset: Preset,
+    pub demos: DemosConfig,
+    pub network: NetworkConfig,
+    pub offline: OfflineConfig,
+    pub online: OnlineConfig,
+    pub awet: AwetConfig,
+    pub eval: EvalConfig,
+    pub actors: ActorsConfig,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DemosConfig {
+    pub path: PathBuf,
+    pub count: usize,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NetworkConfig {
+    pub hidden: Vec<usize>,
+    pub lr: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OfflineConfig {
+    pub critic_steps: usize,
+    pub actor_steps: usize,
+    pub batch_size: usize,
+    pub lambda1: f64,
+    pub lambda2: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OnlineConfig {
+    pub episodes: usize,
+    pub episode_steps: usize,
+    pub buffer_size: usize,
+    pub batch_size: usize,
+    pub gamma: f64,
+    pub tau: f64,
+    pub policy_delay: usize,
+    pub target_noise: f64,
+    pub target_noise_clip: f64,
+    pub exploration_sigma: f64,
+    pub updates_per_step: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AwetConfig {
+    pub enabled: bool,
+    pub c_clip: f64,
+    pub clip: bool,
+    pub c_e: f64,
+    pub c_l: f64,
+    pub advantage: Advantage,
+    pub early_termination: bool,
+    pub s_th: ThresholdVariant,
+    pub dtw_band: i64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvalConfig {
+    pub every: usize,
+    pub episodes: usize,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActorsConfig {
+    pub local: usize,
+}
+
+/// A config that cannot be used, with the file and the field named.
+#[derive(Debug, thiserror::Error)]
+#[error("config {}: {problem}", path.display())]
+pub struct ConfigError {
+    pub path: PathBuf,
+    pub problem: String,
+}
+
+impl Config {
+    /// Reads `path`, applies the `key=value` overrides (dotted paths into the file's tables; an
+    /// unknown key is an error), parses and validates.
+    pub fn load(path: &Path, overrides: &[String]) -> Result<Self, ConfigError> {
+        let err = |problem: String| ConfigError { path: path.to_owned(), problem };
+        let text = std::fs::read_to_string(path).map_err(|e| err(format!("cannot read: {e}")))?;
+        let mut value: toml::Table = text.parse().map_err(|e| err(format!("not valid TOML: {e}")))?;
+        for o in overrides {
+            apply_override(&mut value, o).map_err(err)?;
+        }
+        let config: Config = toml::Value::Table(value)
+            .try_into()
+            .map_err(|e: toml::de::Error| err(e.to_string().trim().to_owned()))?;
+        config.validate().map_err(err)?;
+        Ok(config)
+    }
+
+    /// The Sakoe–Chiba radius of the DTW, if any (`dtw_band < 0` means none).
+    pub fn dtw_band(&self) -> Option<usize> {
+        usize::try_from(self.awet.dtw_band).ok()
+    }
+
+    /// Checks every range; the message names the field.
+    pub fn validate(&self) -> Result<(), String> {
+        fn check(ok: bool, field: &str, want: &str, got: impl std::fmt::Display) -> Result<(), String> {
+            if ok { Ok(()) } else { Err(format!("{field} must be {want}, got {got}")) }
+        }
+        let (o, on, a, n) = (&self.offline, &self.online, &self.awet, &self.network);
+        check(self.demos.count >= 2, "demos.count", "at least 2", self.demos.count)?;
+        check(!n.hidden.is_empty() && n.hidden.iter().all(|&h| h > 0), "network.hidden", "a non-empty list of positive sizes", format!("{:?}", n.hidden))?;
+        check(n.lr > 0.0 && n.lr.is_finite(), "network.lr", "positive", n.lr)?;
+        check(o.batch_size > 0, "offline.batch_size", "positive", o.batch_size)?;
+        check(o.lambda1 >= 0.0, "offline.lambda1", ">= 0", o.lambda1)?;
+        check(o.lambda2 >= 0.0, "offline.lambda2", ">= 0", o.lambda2)?;
+        check(on.episodes > 0, "online.episodes", "positive", on.episodes)?;
+        check(on.episode_steps >= 2 && on.episode_steps % 2 == 0, "online.episode_steps", "an even number >= 2", on.episode_steps)?;
+        check(on.buffer_size > 0, "online.buffer_size", "positive", on.buffer_size)?;
+        check(on.batch_size > 0 && on.batch_size <= on.buffer_size, "online.batch_size", "between 1 and online.buffer_size", on.batch_size)?;
+        check(on.gamma > 0.0 && on.gamma <= 1.0, "online.gamma", "in (0, 1]", on.gamma)?;
+        check(on.tau > 0.0 && on.tau <= 1.0, "online.tau", "in (0, 1]", on.tau)?;
+        check(on.policy_delay >= 1, "online.policy_delay", ">= 1", on.policy_delay)?;
+        check(on.target_noise >= 0.0, "online.target_noise", ">= 0", on.target_noise)?;
+        check(on.target_noise_clip >= 0.0, "online.target_noise_clip", ">= 0", on.target_noise_clip)?;
+        check(on.exploration_sigma >= 0.0, "online.exploration_sigma", ">= 0", on.exploration_sigma)?;
+        check(on.updates_per_step > 0.0 && on.updates_per_step.is_finite(), "online.updates_per_step", "positive", on.updates_per_step)?;
+        check(a.c_clip > 0.0, "awet.c_clip", "positive", a.c_clip)?;
+        check((0.0..=1.0).contains(&a.c_e), "awet.c_e", "in [0, 1]", a.c_e)?;
+        check((0.0..=1.0).contains(&a.c_l), "awet.c_l", "in [0, 1]", a.c_l)?;
+        if self.preset == Preset::Reference {
+            let n_e = (on.batch_size as f64 * a.c_e).floor() as usize;
+            check(n_e >= 1 && n_e < on.batch_size, "awet.c_e", "such that the reference preset's batch has both expert and agent samples", a.c_e)?;
+        }
+        check(self.eval.every > 0, "eval.every", "positive", self.eval.every)?;
+        check(self.eval.episodes > 0, "eval.episodes", "positive", self.eval.episodes)?;
+        check(self.actors.local == 1, "actors.local", "1 (the single-process trainer; distributed actors come with the service)", self.actors.local)?;
+        Ok(())
+    }
+}
+
+/// `a.b.c=value`: `value` is read as TOML (a number, bool, array, quoted string) or, failing
+/// that, as a bare string.
+fn apply_override(table: &mut toml::Table, spec: &str) -> Result<(), String> {
+    let (key, raw) = spec.split_once('=').ok_or_else(|| format!("override '{spec}' is not key=value"))?;
+    let value: toml::Value = format!("v = {raw}")
+        .parse::<toml::Table>()
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| toml::Value::String(raw.to_owned()));
+    let parts: Vec<&str> = key.trim().split('.').collect();
+    let mut node = table;
+    for (i, part) in parts.iter().enumerate() {
+        let last = i + 1 == parts.len();
+        match node.get_mut(*part) {
+            None => return Err(format!("override '{key}': no field '{}'", parts[..=i].join("."))),
+            Some(slot) if last => {
+                *slot = value;
+                return Ok(());
+            }
+            Some(toml::Value::Table(t)) => node = t,
+            Some(_) => return Err(format!("override '{key}': '{}' is not a table", parts[..=i].join("."))),
+        }
+    }
+    Err(format!("override '{key}' names no field"))
+}

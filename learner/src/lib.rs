@@ -1,0 +1,15 @@
+//! The AWET learner.
+//!
+//! - [`config`]: the TOML config, overrides and validation.
+//! - [`nets`]: the policy and critic networks (burn).
+//! - [`awet`]: AWET's equations, one function each, pure.
+//! - [`buffer`]: the expert buffer D_E (with Monte-Carlo returns) and the agent ring buffer D_A.
+//! - [`agent`]: the TD3-based agent: offline stage and online update.
+//! - [`trainer`]: the single-process trainer (the paper's loop) and its run directory.
+
+pub mod agent;
+pub mod awet;
+pub mod buffer;
+pub mod config;
+pub mod nets;
+pub mod trainer;

@@ -1,0 +1,127 @@
+//! The networks (spec §5): MLPs with ReLU hidden layers, a `tanh` policy and a Q(s, a) critic,
+//! in burn. Trained copies live on an autodiff device; target copies on the plain device, so
+//! target computations record no graph.
+
+use burn::module::{Module, Param};
+use burn::nn::{Linear, LinearConfig};
+use burn::tensor::activation::relu;
+use burn::tensor::{Device, Tensor, TensorData};
+
+/// A multi-layer perceptron: ReLU between layers, none after the last.
+#[derive(Module, Debug)]
+pub struct Mlp {
+    layers: Vec<Linear>,
+}
+
+impl Mlp {
+    pub fn new(input: usize, hidden: &[usize], output: usize, device: &Device) -> Self {
+        let sizes: Vec<usize> = std::iter::once(input).chain(hidden.iter().copied()).chain([output]).collect();
+        let layers = sizes.windows(2).map(|w| LinearConfig::new(w[0], w[1]).init(device)).collect();
+        Mlp { layers }
+    }
+
+    /// # Shapes
+    /// `x`: `[batch, input]` → `[batch, output]`
+    pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        let last = self.layers.len() - 1;
+        self.layers.iter().enumerate().fold(x, |h, (i, l)| {
+            let h = l.forward(h);
+            if i < last { relu(h) } else { h }
+        })
+    }
+
+    /// Sum of the squares of every weight and bias (the L2 term of eq. 2 and eq. 5).
+    pub fn l2(&self) -> Tensor<1> {
+        let mut terms = Vec::with_capacity(2 * self.layers.len());
+        for l in &self.layers {
+            terms.push(l.weight.val().square().sum());
+            if let Some(b) = &l.bias {
+                terms.push(b.val().square().sum());
+            }
+        }
+        Tensor::cat(terms, 0).sum()
+    }
+
+    /// Polyak averaging toward `source`: `φ' ← (1 − τ) φ' + τ φ` (this is the target).
+    pub fn soft_update(&mut self, source: &Mlp, tau: f64) {
+        self.layers = std::mem::take(&mut self.layers)
+            .into_iter()
+            .zip(&source.layers)
+            .map(|(t, s)| Linear {
+                weight: lerp(t.weight, &s.weight, tau),
+                bias: match (t.bias, &s.bias) {
+                    (Some(tb), Some(sb)) => Some(lerp(tb, sb, tau)),
+                    (tb, _) => tb,
+                },
+            })
+            .collect();
+    }
+
+    /// A copy on `device` with no autodiff (for targets).
+    pub fn plain_copy(&self, device: &Device) -> Self {
+        self.valid().to_device(device)
+    }
+
+    /// Every layer's weight `[in, out]` and bias `[out]` as f32 vectors, for saving.
+    pub fn export(&self) -> Vec<(Vec<usize>, Vec<f32>, Vec<f32>)> {
+        self.layers
+            .iter()
+            .map(|l| {
+                let w = l.weight.val().inner().into_data();
+                let shape = w.shape().to_vec();
+                let b = l.bias.as_ref().map(|b| b.val().inner().into_data());
+                (
+                    shape,
+                    w.try_to_vec::<f32>().unwrap_or_default(),
+                    b.and_then(|b| b.try_to_vec::<f32>().ok()).unwrap_or_default(),
+                )
+            })
+            .collect()
+    }
+}
+
+fn lerp<const D: usize>(target: Param<Tensor<D>>, source: &Param<Tensor<D>>, tau: f64) -> Param<Tensor<D>> {
+    let s = source.val().inner().detach();
+    target.map(|t| crate::awet::polyak(t, s, tau))
+}
+
+/// The deterministic policy μθ(s) ∈ [−1, 1]^act (normalized actions).
+#[derive(Module, Debug)]
+pub struct Actor {
+    pub mlp: Mlp,
+}
+
+impl Actor {
+    pub fn new(obs: usize, act: usize, hidden: &[usize], device: &Device) -> Self {
+        Actor { mlp: Mlp::new(obs, hidden, act, device) }
+    }
+
+    /// # Shapes
+    /// `s`: `[batch, obs]` → `[batch, act]`
+    pub fn forward(&self, s: Tensor<2>) -> Tensor<2> {
+        self.mlp.forward(s).tanh()
+    }
+}
+
+/// The critic Q_φ(s, a).
+#[derive(Module, Debug)]
+pub struct Critic {
+    pub mlp: Mlp,
+}
+
+impl Critic {
+    pub fn new(obs: usize, act: usize, hidden: &[usize], device: &Device) -> Self {
+        Critic { mlp: Mlp::new(obs + act, hidden, 1, device) }
+    }
+
+    /// # Shapes
+    /// `s`: `[batch, obs]`, `a`: `[batch, act]` → `[batch, 1]`
+    pub fn forward(&self, s: Tensor<2>, a: Tensor<2>) -> Tensor<2> {
+        self.mlp.forward(Tensor::cat(vec![s, a], 1))
+    }
+}
+
+/// A `[rows, cols]` tensor from row-major f32 values.
+pub fn matrix(values: &[f32], rows: usize, cols: usize, device: &Device) -> Tensor<2> {
+    Tensor::from_data(TensorData::new(values.to_vec(), [rows, cols]), device)
+}
