@@ -1,0 +1,364 @@
+//! The single-process trainer: the paper's loop exactly (spec §3), the reference the distributed
+//! runtime is checked against.
+//!
+//! ```text
+//! offline: pre-train critics (eq. 2), then the actor (eq. 5)
+//! repeat until `online.episodes` episodes are kept:
+//!     roll out μθ + N(0, σ) (clipped to [−1, 1]);  at T/2 steps: S = min DTW to the expert
+//!     prefixes; S > S_th → discard the episode whole (it does not count toward the budget)
+//!     kept → store it in D_A, then one update per kept step
+//!     every `eval.every` kept episodes: the §7 evaluation
+//! ```
+//!
+//! The run directory holds `config.toml` (the config used), `metrics.jsonl` (one line per
+//! episode), `eval.jsonl` (one line per evaluation), `policy.npz` (the final policy, readable by
+//! `awet eval --policy`) and `report.json`.
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use awet_common::demos::{self, DemoSet};
+use awet_common::dtw::{min_dtw, s_th, DtwScratch, Seq};
+use awet_common::eval::{evaluate, EvalReport};
+use awet_common::experts::expert_for;
+use awet_common::policy::{episode_seed, SeedStream};
+use awet_common::tasks::{AnyEnv, Env};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use serde::Serialize;
+
+use crate::agent::{Agent, UpdateMetrics};
+use crate::buffer::{AgentBuffer, Batch, ExpertBuffer};
+use crate::config::Config;
+
+/// The run's summary, written as `report.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    pub task: String,
+    pub preset: String,
+    pub awet: bool,
+    pub seed: u64,
+    /// Final §7 evaluation.
+    pub success_rate: f64,
+    pub mean_return: f64,
+    pub mean_final_distance: f64,
+    pub eval_episodes: usize,
+    /// Kept episodes (the budget), discarded ones, and failed ones (simulator errors).
+    pub episodes: usize,
+    pub discarded: usize,
+    pub failed: usize,
+    pub updates: u64,
+    pub s_th: Option<f64>,
+    pub offline_seconds: f64,
+    pub wall_seconds: f64,
+    /// Kept episodes at the first evaluation that reached the final success rate's level of
+    /// 95% (None if none did).
+    pub first_episode_at_95: Option<usize>,
+}
+
+/// One line of `metrics.jsonl`.
+#[derive(Debug, Serialize)]
+struct EpisodeLine {
+    attempt: usize,
+    kept_index: Option<usize>,
+    kept: bool,
+    failed: bool,
+    episode_return: f64,
+    dtw: Option<f64>,
+    steps: usize,
+    updates: u64,
+    a_a: Option<f64>,
+    a_a_out_of_range: usize,
+    critic_loss: Option<[f64; 2]>,
+    actor_loss: Option<f64>,
+    q_agent: Option<f64>,
+    q_expert: Option<f64>,
+    wall_seconds: f64,
+}
+
+#[derive(Debug, Serialize)]
+struct EvalLine<'a> {
+    episodes_kept: usize,
+    updates: u64,
+    wall_seconds: f64,
+    #[serde(flatten)]
+    report: &'a EvalReport,
+}
+
+/// Why a run could not go on.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    #[error("run directory {}: {source}", path.display())]
+    RunDir { path: PathBuf, source: std::io::Error },
+    #[error(transparent)]
+    Demos(#[from] demos::DemoError),
+    #[error("recording the missing demonstrations: {0}")]
+    Record(#[from] demos::RecordError),
+    #[error(transparent)]
+    Env(#[from] awet_common::tasks::EnvError),
+    #[error("demo file has {have} episodes, demos.count asks for {want}")]
+    TooFewDemos { have: usize, want: usize },
+}
+
+/// Loads the configured demonstrations, recording them with the scripted expert first when the
+/// file is missing.
+pub fn load_or_record_demos(cfg: &Config, log: &mut dyn FnMut(&str)) -> Result<DemoSet, TrainError> {
+    let path = &cfg.demos.path;
+    if !path.exists() {
+        log(&format!("{} is missing: recording {} demos with the scripted expert", path.display(), cfg.demos.count));
+        let mut env = AnyEnv::new(cfg.task)?;
+        let set = demos::record(&mut env, expert_for(cfg.task).as_mut(), cfg.demos.count, cfg.seed, |_, _| {})?;
+        set.save(path)?;
+    }
+    let set = DemoSet::load(path, Some(cfg.task))?;
+    if set.episodes() < cfg.demos.count {
+        return Err(TrainError::TooFewDemos { have: set.episodes(), want: cfg.demos.count });
+    }
+    Ok(set)
+}
+
+/// Runs one training run into `run_dir`. `log` receives progress lines.
+pub fn run(cfg: &Config, run_dir: &Path, log: &mut dyn FnMut(&str)) -> Result<Report, TrainError> {
+    let io = |source| TrainError::RunDir { path: run_dir.to_owned(), source };
+    let start = Instant::now();
+    std::fs::create_dir_all(run_dir).map_err(io)?;
+    let config_text = toml::to_string_pretty(cfg).unwrap_or_default();
+    std::fs::write(run_dir.join("config.toml"), config_text).map_err(io)?;
+    let mut metrics = BufWriter::new(File::create(run_dir.join("metrics.jsonl")).map_err(io)?);
+    let mut evals = BufWriter::new(File::create(run_dir.join("eval.jsonl")).map_err(io)?);
+
+    let mut env = AnyEnv::new(cfg.task)?;
+    let mut eval_env = AnyEnv::new(cfg.task)?;
+    let spec = env.spec().clone();
+    let (obs_dim, act_dim) = (spec.obs_dim, spec.act_dim());
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    let mut agent = Agent::new(cfg, obs_dim, act_dim);
+    let sizes = agent.batch_sizes();
+    let t = cfg.online.episode_steps;
+    let half = t / 2;
+
+    // Offline stage.
+    let mut expert: Option<ExpertBuffer> = None;
+    let mut threshold = None;
+    let mut offline_seconds = 0.0;
+    if cfg.awet.enabled {
+        let set = load_or_record_demos(cfg, log)?;
+        let d_e = ExpertBuffer::new(&set, cfg.demos.count, cfg.online.gamma, &mut rng);
+        let prefixes: Vec<Seq<'_>> = d_e.episodes.iter().map(|e| Seq::new(&e[..half * obs_dim], obs_dim)).collect();
+        let s = s_th(&prefixes, cfg.awet.s_th, cfg.dtw_band());
+        threshold = Some(s);
+        log(&format!("D_E: {} transitions from {} demos, mean Q_E {:.3}, S_th = {s:.4}", d_e.len(), cfg.demos.count, d_e.mean_q_e()));
+        let t0 = Instant::now();
+        let lc = agent.pretrain_critics(&d_e, cfg.offline.critic_steps, &mut rng, |k| {
+            if k % 250 == 0 {
+                log(&format!("pretrain-critic {k}/{}", cfg.offline.critic_steps));
+            }
+        });
+        let la = agent.pretrain_actor(&d_e, cfg.offline.actor_steps, &mut rng, |k| {
+            if k % 250 == 0 {
+                log(&format!("pretrain-actor {k}/{}", cfg.offline.actor_steps));
+            }
+        });
+        offline_seconds = t0.elapsed().as_secs_f64();
+        log(&format!("offline stage: critic losses {:.4} {:.4}, actor loss {la:.4}, {offline_seconds:.1} s", lc[0], lc[1]));
+        expert = Some(d_e);
+    }
+    let prefixes: Vec<Vec<f64>> = expert
+        .as_ref()
+        .map(|e| e.episodes.iter().map(|ep| ep[..half * obs_dim].to_vec()).collect())
+        .unwrap_or_default();
+
+    // Online stage.
+    let mut d_a = AgentBuffer::new(obs_dim, act_dim, cfg.online.buffer_size);
+    let (mut batch_a, mut batch_e) = (Batch::default(), Batch::default());
+    let noise = Normal::new(0.0, cfg.online.exploration_sigma).unwrap_or_else(|_| Normal::new(0.0, 0.0).unwrap_or_else(|_| unreachable!()));
+    let mut scratch = DtwScratch::default();
+    let (mut normalized, mut action) = (vec![0.0; act_dim], vec![0.0; act_dim]);
+    let mut episode: Vec<(Vec<f64>, Vec<f64>, f64, Vec<f64>)> = Vec::with_capacity(t);
+    let mut seen: Vec<f64> = Vec::with_capacity((half + 1) * obs_dim);
+    let (mut kept, mut discarded, mut failed) = (0usize, 0usize, 0usize);
+    let mut first_at_95 = None;
+    let max_attempts = 20 * cfg.online.episodes;
+    let mut attempt = 0;
+    while kept < cfg.online.episodes && attempt < max_attempts {
+        let mut policy = agent.policy();
+        let seed = episode_seed(cfg.seed, SeedStream::Train, attempt as u64);
+        attempt += 1;
+        env.reset(seed)?;
+        episode.clear();
+        seen.clear();
+        seen.extend_from_slice(env.observation());
+        let (mut ret, mut dtw_s, mut keep, mut error) = (0.0, None, true, false);
+        for step in 0..t {
+            let obs = env.observation().to_vec();
+            policy.forward(&obs, &mut normalized);
+            for a in normalized.iter_mut() {
+                *a = (*a + noise.sample(&mut rng)).clamp(-1.0, 1.0);
+            }
+            spec.scale_action(&normalized, &mut action);
+            let out = match env.step(&action) {
+                Ok(o) => o,
+                Err(_) => {
+                    error = true;
+                    break;
+                }
+            };
+            ret += out.reward;
+            episode.push((obs, normalized.clone(), out.reward, env.observation().to_vec()));
+            if step < half {
+                seen.extend_from_slice(env.observation());
+            }
+            if step + 1 == half && cfg.awet.enabled && cfg.awet.early_termination {
+                let experts: Vec<Seq<'_>> = prefixes.iter().map(|p| Seq::new(p, obs_dim)).collect();
+                let s = min_dtw(Seq::new(&seen, obs_dim), &experts, cfg.dtw_band(), threshold, &mut scratch);
+                dtw_s = Some(s);
+                if threshold.is_some_and(|th| s > th) {
+                    keep = false;
+                    break;
+                }
+            }
+        }
+        let mut line = EpisodeLine {
+            attempt,
+            kept_index: None,
+            kept: keep && !error,
+            failed: error,
+            episode_return: ret,
+            dtw: dtw_s,
+            steps: episode.len(),
+            updates: agent.updates(),
+            a_a: None,
+            a_a_out_of_range: 0,
+            critic_loss: None,
+            actor_loss: None,
+            q_agent: None,
+            q_expert: None,
+            wall_seconds: 0.0,
+        };
+        if error {
+            failed += 1;
+        } else if !keep {
+            discarded += 1;
+        } else {
+            for (o, a, r, o2) in &episode {
+                d_a.push(o, a, *r, o2, false);
+            }
+            kept += 1;
+            line.kept_index = Some(kept);
+            let n_updates = (episode.len() as f64 * cfg.online.updates_per_step).round() as usize;
+            let mut sum = Summary::default();
+            for _ in 0..n_updates {
+                d_a.sample_into(&mut rng, sizes.agent, &mut batch_a);
+                if let Some(e) = &expert {
+                    e.sample_into(&mut rng, sizes.expert, &mut batch_e);
+                }
+                sum.add(&agent.update(&batch_a, &batch_e));
+            }
+            sum.fill(&mut line);
+            line.updates = agent.updates();
+        }
+        line.wall_seconds = start.elapsed().as_secs_f64();
+        writeln!(metrics, "{}", serde_json::to_string(&line).unwrap_or_default()).map_err(io)?;
+
+        if line.kept && (kept % cfg.eval.every == 0) && kept < cfg.online.episodes {
+            let report = evaluate(&mut eval_env, &mut agent.policy(), cfg.eval.episodes, cfg.seed);
+            if first_at_95.is_none() && report.success_rate >= 0.95 {
+                first_at_95 = Some(kept);
+            }
+            let l = EvalLine { episodes_kept: kept, updates: agent.updates(), wall_seconds: start.elapsed().as_secs_f64(), report: &report };
+            writeln!(evals, "{}", serde_json::to_string(&l).unwrap_or_default()).map_err(io)?;
+            evals.flush().map_err(io)?;
+            metrics.flush().map_err(io)?;
+            log(&format!(
+                "episode {kept}/{} ({discarded} discarded): eval success {:.0}%, return {:.2}, {:.0} s",
+                cfg.online.episodes,
+                100.0 * report.success_rate,
+                report.mean_return,
+                start.elapsed().as_secs_f64()
+            ));
+        }
+    }
+    metrics.flush().map_err(io)?;
+
+    let mut policy = agent.policy();
+    policy.save(&run_dir.join("policy.npz")).map_err(io)?;
+    let fin = evaluate(&mut eval_env, &mut policy, cfg.eval.episodes, cfg.seed);
+    if first_at_95.is_none() && fin.success_rate >= 0.95 {
+        first_at_95 = Some(kept);
+    }
+    let l = EvalLine { episodes_kept: kept, updates: agent.updates(), wall_seconds: start.elapsed().as_secs_f64(), report: &fin };
+    writeln!(evals, "{}", serde_json::to_string(&l).unwrap_or_default()).map_err(io)?;
+    evals.flush().map_err(io)?;
+    let report = Report {
+        task: cfg.task.to_string(),
+        preset: format!("{:?}", cfg.preset).to_lowercase(),
+        awet: cfg.awet.enabled,
+        seed: cfg.seed,
+        success_rate: fin.success_rate,
+        mean_return: fin.mean_return,
+        mean_final_distance: fin.mean_final_distance,
+        eval_episodes: fin.episodes,
+        episodes: kept,
+        discarded,
+        failed,
+        updates: agent.updates(),
+        s_th: threshold,
+        offline_seconds,
+        wall_seconds: start.elapsed().as_secs_f64(),
+        first_episode_at_95: first_at_95,
+    };
+    std::fs::write(run_dir.join("report.json"), serde_json::to_string_pretty(&report).unwrap_or_default()).map_err(io)?;
+    log(&format!(
+        "done: {kept} episodes kept, {discarded} discarded; success {:.0}%, return {:.2}; {:.0} s; run directory {}",
+        100.0 * report.success_rate,
+        report.mean_return,
+        report.wall_seconds,
+        run_dir.display()
+    ));
+    Ok(report)
+}
+
+/// Means of one episode's update metrics.
+#[derive(Debug, Default)]
+struct Summary {
+    n: usize,
+    n_actor: usize,
+    a_a: f64,
+    out_of_range: usize,
+    critic: [f64; 2],
+    actor: f64,
+    q_agent: f64,
+    q_expert: f64,
+}
+
+impl Summary {
+    fn add(&mut self, m: &UpdateMetrics) {
+        self.n += 1;
+        self.a_a += m.a_a;
+        self.out_of_range += m.a_a_out_of_range as usize;
+        self.critic[0] += m.critic_loss[0];
+        self.critic[1] += m.critic_loss[1];
+        self.q_agent += m.q_agent;
+        self.q_expert += m.q_expert;
+        if let Some(a) = m.actor_loss {
+            self.n_actor += 1;
+            self.actor += a;
+        }
+    }
+
+    fn fill(&self, line: &mut EpisodeLine) {
+        if self.n == 0 {
+            return;
+        }
+        let n = self.n as f64;
+        line.a_a = Some(self.a_a / n);
+        line.a_a_out_of_range = self.out_of_range;
+        line.critic_loss = Some([self.critic[0] / n, self.critic[1] / n]);
+        line.q_agent = Some(self.q_agent / n);
+        line.q_expert = Some(self.q_expert / n);
+        line.actor_loss = (self.n_actor > 0).then(|| self.actor / self.n_actor as f64);
+    }
+}
