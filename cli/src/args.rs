@@ -60,7 +60,8 @@ pub struct EvalArgs {
     /// Task: pendulum, reacher, pusher or fetch_reach.
     #[arg(long)]
     pub task: TaskName,
-    /// Policy: `expert` (the scripted expert) or `random` (uniform random actions).
+    /// Policy: `expert` (the scripted expert), `random` (uniform random actions) or a policy
+    /// file written by the learner (`RUN_DIR/policy.npz`).
     #[arg(long, default_value = "expert")]
     pub policy: String,
     /// Number of test episodes.

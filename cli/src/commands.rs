@@ -6,6 +6,7 @@ use anyhow::Context;
 use awet_common::demos::{self, DemoSet};
 use awet_common::eval::evaluate;
 use awet_common::experts::expert_for;
+use awet_common::mlp::MlpPolicy;
 use awet_common::policy::{Policy, RandomPolicy};
 use awet_common::replay::replay as replay_steps;
 use awet_common::tasks::{AnyEnv, PhysState};
@@ -42,8 +43,21 @@ fn policy_named(name: &str, a: &EvalArgs) -> Result<Box<dyn Policy + Send>, Fail
     match name {
         "expert" => Ok(expert_for(a.task)),
         "random" => Ok(Box::new(RandomPolicy::default())),
+        path if path.ends_with(".npz") => {
+            let p = MlpPolicy::load(std::path::Path::new(path)).map_err(|e| usage(anyhow::anyhow!(e)))?;
+            let (obs, act) = awet_common::tasks::dims(a.task);
+            if (p.obs_dim(), p.act_dim()) != (obs, act) {
+                return Err(usage(anyhow::anyhow!(
+                    "policy file {path} maps {} observations to {} actions; {} has {obs} and {act}",
+                    p.obs_dim(),
+                    p.act_dim(),
+                    a.task
+                )));
+            }
+            Ok(Box::new(p))
+        }
         other => Err(usage(anyhow::anyhow!(
-            "unknown --policy '{other}': expected 'expert' or 'random'"
+            "unknown --policy '{other}': expected 'expert', 'random' or a policy file (.npz, as the learner writes)"
         ))),
     }
 }

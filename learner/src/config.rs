@@ -212,3 +212,56 @@ fn apply_override(table: &mut toml::Table, spec: &str) -> Result<(), String> {
     }
     Err(format!("override '{key}' names no field"))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::io::Write;
+
+    fn root() -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+    }
+
+    /// Every example config in deploy/configs parses and validates.
+    #[test]
+    fn example_configs_parse() {
+        for task in ["pendulum", "reacher", "pusher", "fetch_reach"] {
+            let path = root().join(format!("deploy/configs/{task}.toml"));
+            let cfg = Config::load(&path, &[]).unwrap_or_else(|e| panic!("{e}"));
+            assert_eq!(cfg.task.as_str(), task);
+        }
+    }
+
+    fn load_with(overrides: &[&str]) -> Result<Config, String> {
+        let path = root().join("deploy/configs/reacher.toml");
+        let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+        Config::load(&path, &o).map_err(|e| e.to_string())
+    }
+
+    /// Overrides reach nested fields; an unknown key or a bad range is refused by name.
+    #[test]
+    fn overrides_and_validation() {
+        let c = load_with(&["online.episodes=300", "seed=2", "preset=reference"]).expect("valid");
+        assert_eq!((c.online.episodes, c.seed, c.preset), (300, 2, Preset::Reference));
+        let e = load_with(&["online.episode=3"]).err().unwrap_or_default();
+        assert!(e.ends_with("override 'online.episode': no field 'online.episode'"), "{e}");
+        let e = load_with(&["awet.c_e=1.5"]).err().unwrap_or_default();
+        assert!(e.ends_with("awet.c_e must be in [0, 1], got 1.5"), "{e}");
+        let e = load_with(&["online.policy_delay=0"]).err().unwrap_or_default();
+        assert!(e.ends_with("online.policy_delay must be >= 1, got 0"), "{e}");
+        let e = load_with(&["online.batch_size=300000"]).err().unwrap_or_default();
+        assert!(e.ends_with("online.batch_size must be between 1 and online.buffer_size, got 300000"), "{e}");
+        let e = load_with(&["task=cartpole"]).err().unwrap_or_default();
+        assert!(e.contains("unknown variant `cartpole`"), "{e}");
+    }
+
+    /// An unknown field in the file is an error that names it.
+    #[test]
+    fn unknown_fields_are_refused() {
+        let text = std::fs::read_to_string(root().join("deploy/configs/reacher.toml")).unwrap_or_default();
+        let mut f = tempfile::NamedTempFile::new().expect("temp");
+        write!(f, "{}", text.replace("[eval]", "[eval]\nevery_n = 3")).expect("write");
+        let e = Config::load(f.path(), &[]).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.contains("unknown field `every_n`"), "{e}");
+    }
+}
