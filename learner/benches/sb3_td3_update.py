@@ -1,0 +1,24 @@
+"""Stable-Baselines3's TD3 update time, for comparison with `cargo bench --bench update`:
+Reacher-v5, net_arch [400, 300] for actor and critics, batch 100, policy delay 2, PyTorch on the
+CPU with the thread count given (default 2). Prints one JSON line."""
+import json
+import sys
+import time
+
+import gymnasium as gym
+import torch
+from stable_baselines3 import TD3
+
+threads = int(sys.argv[1]) if len(sys.argv) > 1 else 2
+updates = int(sys.argv[2]) if len(sys.argv) > 2 else 300
+torch.set_num_threads(threads)
+env = gym.make("Reacher-v5")
+model = TD3("MlpPolicy", env, batch_size=100, learning_starts=0, policy_delay=2, device="cpu",
+            policy_kwargs=dict(net_arch=[400, 300]), train_freq=(10_000, "step"), seed=0, verbose=0)
+model.learn(total_timesteps=1000)  # fills the replay buffer; train_freq keeps it from updating
+model.train(gradient_steps=20, batch_size=100)  # warm-up
+start = time.perf_counter()
+model.train(gradient_steps=updates, batch_size=100)
+ms = (time.perf_counter() - start) * 1e3 / updates
+print(json.dumps({"variant": "sb3_td3", "ms_per_update": round(ms, 3), "threads": threads,
+                  "torch": torch.__version__}))

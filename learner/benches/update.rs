@@ -1,0 +1,71 @@
+//! Time per update of AWET-TD3 (both presets) and plain TD3 at batch 100 with Reacher-sized
+//! networks (obs 10, act 2, hidden [400, 300]), on random data. Run: `cargo bench -p awet-learner
+//! --bench update` (or `deploy/bench-update.sh`, which adds Stable-Baselines3 in the same run).
+//! Prints one JSON line per variant with milliseconds per update and the matrix-multiply FLOPs
+//! each update needs.
+
+use std::time::Instant;
+
+use awet_learner::agent::Agent;
+use awet_learner::buffer::Batch;
+use awet_learner::config::{Config, Preset};
+use rand::{Rng, SeedableRng};
+
+const OBS: usize = 10;
+const ACT: usize = 2;
+
+fn batch(rng: &mut impl Rng, n: usize) -> Batch {
+    let mut v = |k: usize| (0..k).map(|_| rng.random_range(-1.0f32..1.0)).collect::<Vec<_>>();
+    Batch { len: n, obs: v(n * OBS), act: v(n * ACT), rew: v(n), next_obs: v(n * OBS), done: vec![0.0; n], q_e: v(n) }
+}
+
+/// Multiply–accumulate FLOPs (2 per MAC) of the matrix products of one update, averaged over
+/// the policy delay: forward passes cost 1×, backward passes 2× (weights and inputs).
+fn flops(cfg: &Config, n_a: usize, n_e: usize) -> f64 {
+    let h = &cfg.network.hidden;
+    let macs = |input: usize, output: usize| -> f64 {
+        let sizes: Vec<usize> = std::iter::once(input).chain(h.iter().copied()).chain([output]).collect();
+        sizes.windows(2).map(|w| (w[0] * w[1]) as f64).sum()
+    };
+    let (actor, critic) = (macs(OBS, ACT), macs(OBS + ACT, 1));
+    let (na, ne) = (n_a as f64, n_e as f64);
+    // Target: actor' and both critics' forward on B_A.
+    let target = na * (actor + 2.0 * critic);
+    // Critics: forward + backward on B_A (and B_E).
+    let critics = 2.0 * 3.0 * critic * (na + ne);
+    // Actor step (every policy_delay): actor fwd+bwd, critics fwd + input-backward.
+    let critics_in_actor = if cfg.awet.enabled && cfg.preset == Preset::Paper { 2.0 } else { 1.0 };
+    let actor_step = (na + ne) * (3.0 * actor + critics_in_actor * 3.0 * critic);
+    2.0 * (target + critics + actor_step / cfg.online.policy_delay as f64)
+}
+
+fn main() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let base = Config::load(&root.join("deploy/configs/reacher.toml"), &[]).unwrap_or_else(|e| panic!("{e}"));
+    let updates: usize = std::env::var("UPDATES").ok().and_then(|v| v.parse().ok()).unwrap_or(300);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    for (name, awet, preset) in [("td3", false, Preset::Paper), ("awet_td3_paper", true, Preset::Paper), ("awet_td3_reference", true, Preset::Reference)] {
+        let mut cfg = base.clone();
+        cfg.awet.enabled = awet;
+        cfg.preset = preset;
+        let mut agent = Agent::new(&cfg, OBS, ACT);
+        let sizes = agent.batch_sizes();
+        let (a, e) = (batch(&mut rng, sizes.agent), batch(&mut rng, sizes.expert.max(1)));
+        for _ in 0..20 {
+            agent.update(&a, &e);
+        }
+        let t = Instant::now();
+        for _ in 0..updates {
+            agent.update(&a, &e);
+        }
+        let ms = t.elapsed().as_secs_f64() * 1e3 / updates as f64;
+        let f = flops(&cfg, sizes.agent, if awet { sizes.expert } else { 0 });
+        println!(
+            "{{\"variant\": \"{name}\", \"ms_per_update\": {ms:.3}, \"batch_agent\": {}, \"batch_expert\": {}, \"mflop_per_update\": {:.1}, \"gflops\": {:.2}}}",
+            sizes.agent,
+            if awet { sizes.expert } else { 0 },
+            f / 1e6,
+            f / (ms * 1e-3) / 1e9
+        );
+    }
+}
