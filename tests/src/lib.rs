@@ -37,20 +37,26 @@ pub fn gymnasium_replay(task: TaskName, cases: &[Case]) -> Vec<Vec<Vec<f64>>> {
         "task": task.as_str(),
         "cases": cases.iter().map(|c| serde_json::json!({"state": c.state, "actions": c.actions})).collect::<Vec<_>>(),
     });
+    serde_json::from_value(python_json("tests/python/gym_replay.py", &request)).expect("Gymnasium replay output")
+}
+
+/// Runs a test-peer script (path relative to the repository) in the test venv with `request` as
+/// JSON on stdin and returns its JSON output.
+pub fn python_json(script: &str, request: &serde_json::Value) -> serde_json::Value {
     let mut child = Command::new(test_python())
-        .arg(repo_root().join("tests/python/gym_replay.py"))
+        .arg(repo_root().join(script))
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
         .spawn()
-        .expect("start the Gymnasium replay");
+        .unwrap_or_else(|e| panic!("start {script}: {e}"));
     child
         .stdin
         .take()
         .expect("stdin")
         .write_all(request.to_string().as_bytes())
-        .expect("send the cases");
-    let out = child.wait_with_output().expect("Gymnasium replay");
-    assert!(out.status.success(), "the Gymnasium replay failed");
-    serde_json::from_slice(&out.stdout).expect("Gymnasium replay output is JSON")
+        .expect("send the request");
+    let out = child.wait_with_output().unwrap_or_else(|e| panic!("{script}: {e}"));
+    assert!(out.status.success(), "{script} failed");
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("{script} output is not JSON: {e}"))
 }

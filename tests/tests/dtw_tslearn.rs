@@ -1,11 +1,8 @@
 //! Our DTW against `tslearn.metrics.dtw` on random multivariate sequences of several lengths and
 //! dimensions, unconstrained and with a Sakoe–Chiba band: equal within 1e-5 relative.
 
-use std::io::Write;
-use std::process::{Command, Stdio};
-
 use awet_common::dtw::{dtw, Seq};
-use awet_tests::{repo_root, test_python};
+use awet_tests::python_json;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -33,21 +30,8 @@ fn dtw_matches_tslearn() {
             })
         })
         .collect();
-    let mut child = Command::new(test_python())
-        .arg(repo_root().join("tests/python/tslearn_dtw.py"))
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .spawn()
-        .expect("start tslearn");
-    child
-        .stdin
-        .take()
-        .expect("stdin")
-        .write_all(serde_json::Value::Array(request).to_string().as_bytes())
-        .expect("send");
-    let out = child.wait_with_output().expect("tslearn");
-    assert!(out.status.success());
-    let theirs: Vec<f64> = serde_json::from_slice(&out.stdout).expect("JSON");
+    let theirs: Vec<f64> =
+        serde_json::from_value(python_json("tests/python/tslearn_dtw.py", &serde_json::Value::Array(request))).expect("distances");
     assert_eq!(theirs.len(), cases.len());
     for ((x, y, dim, r), t) in cases.iter().zip(&theirs) {
         let ours = dtw(Seq::new(x, *dim), Seq::new(y, *dim), *r);
