@@ -112,6 +112,16 @@ pub struct CheckArgs {
 pub enum BenchCommand {
     /// Environment steps per second per task under random actions, beside raw mj_step.
     Env(BenchEnvArgs),
+    /// Time of one half-episode ET check: a 26-observation rollout against 100 expert prefixes
+    /// of 25 observations, per task, from its demo file (demos/TASK.npz).
+    Dtw(BenchDtwArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct BenchDtwArgs {
+    /// Checks to time per task.
+    #[arg(long, default_value_t = 200)]
+    pub checks: usize,
 }
 
 #[derive(Debug, Args)]

@@ -8,7 +8,7 @@ use awet_common::policy::{Policy, RandomPolicy};
 use awet_common::tasks::{raw_mj_step_rate, AnyEnv, Env, TaskName, TRAIN_EPISODE_STEPS};
 use serde::Serialize;
 
-use crate::args::BenchEnvArgs;
+use crate::args::{BenchDtwArgs, BenchEnvArgs};
 use crate::Failure;
 
 #[derive(Debug, Serialize)]
@@ -64,6 +64,39 @@ pub fn env(a: BenchEnvArgs) -> Result<(), Failure> {
                 opt(row.overhead, 2)
             );
         }
+    }
+    Ok(())
+}
+
+/// `awet bench dtw`: the ET check's cost on real demonstrations. Each check compares the first
+/// 26 observations of a demonstration (as a rollout) against the first 25 of the 100
+/// demonstrations: exhaustively, and with early abandoning against S_th (eq. 6).
+pub fn dtw(a: BenchDtwArgs) -> Result<(), Failure> {
+    use awet_common::demos::DemoSet;
+    use awet_common::dtw::{min_dtw, s_th, DtwScratch, Seq, ThresholdVariant};
+    println!("{:<12} {:>5} {:>8} {:>16} {:>22}", "task", "dim", "S_th", "exhaustive (ms)", "early abandoning (ms)");
+    for task in TaskName::ALL {
+        let path = std::path::PathBuf::from(format!("demos/{task}.npz"));
+        if !path.exists() {
+            println!("{:<12} (no {}; record it with `awet demos record`)", task.as_str(), path.display());
+            continue;
+        }
+        let set = DemoSet::load(&path, Some(task)).map_err(crate::usage)?;
+        let d = set.obs_dim;
+        let eps: Vec<&[f64]> = (0..set.episodes()).map(|e| &set.observations[e * 50 * d..(e * 50 + 26) * d]).collect();
+        let prefixes: Vec<Seq<'_>> = eps.iter().map(|e| Seq::new(&e[..25 * d], d)).collect();
+        let threshold = s_th(&prefixes, ThresholdVariant::Paper, None);
+        let mut scratch = DtwScratch::default();
+        let mut time = |stop: Option<f64>| {
+            let start = Instant::now();
+            for k in 0..a.checks {
+                let rollout = Seq::new(eps[k % eps.len()], d);
+                std::hint::black_box(min_dtw(rollout, &prefixes, None, stop, &mut scratch));
+            }
+            start.elapsed().as_secs_f64() * 1e3 / a.checks as f64
+        };
+        let (full, early) = (time(None), time(Some(threshold)));
+        println!("{:<12} {:>5} {:>8.3} {:>16.3} {:>22.3}", task.as_str(), d, threshold, full, early);
     }
     Ok(())
 }

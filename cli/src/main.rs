@@ -34,6 +34,7 @@ fn main() -> ExitCode {
         Command::Demos { command: DemosCommand::Record(a) } => commands::record(a),
         Command::Demos { command: DemosCommand::Check(a) } => commands::check(a),
         Command::Bench { command: BenchCommand::Env(a) } => bench::env(a),
+        Command::Bench { command: BenchCommand::Dtw(a) } => bench::dtw(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
