@@ -11,7 +11,7 @@ if [[ ! -f "$stamp" ]]; then
   rm -rf "$venv"
   python3 -m venv "$venv"
   "$venv/bin/python" -m pip install --quiet --disable-pip-version-check \
-    "torch==2.15.0" "stable-baselines3==2.9.2" "gymnasium==1.4.0" "mujoco==3.17.0" >&2
+    "torch==2.15.0" "stable-baselines3==2.9.2" "gymnasium==1.4.0" >&2
   touch "$stamp"
 fi
 echo "$venv/bin/python"
