@@ -99,6 +99,8 @@ pub enum TrainError {
     Record(#[from] demos::RecordError),
     #[error(transparent)]
     Env(#[from] awet_common::tasks::EnvError),
+    #[error("online.exploration_sigma {0} is not a valid standard deviation")]
+    BadSigma(f64),
     #[error("demo file has {have} episodes, demos.count asks for {want}")]
     TooFewDemos { have: usize, want: usize },
 }
@@ -174,7 +176,8 @@ pub fn run(cfg: &Config, run_dir: &Path, log: &mut dyn FnMut(&str)) -> Result<Re
     // Online stage.
     let mut d_a = AgentBuffer::new(obs_dim, act_dim, cfg.online.buffer_size);
     let (mut batch_a, mut batch_e) = (Batch::default(), Batch::default());
-    let noise = Normal::new(0.0, cfg.online.exploration_sigma).unwrap_or_else(|_| Normal::new(0.0, 0.0).unwrap_or_else(|_| unreachable!()));
+    // exploration_sigma is validated finite and >= 0, which Normal accepts.
+    let noise = Normal::new(0.0, cfg.online.exploration_sigma).map_err(|_| TrainError::BadSigma(cfg.online.exploration_sigma))?;
     let mut scratch = DtwScratch::default();
     let (mut normalized, mut action) = (vec![0.0; act_dim], vec![0.0; act_dim]);
     let mut episode: Vec<(Vec<f64>, Vec<f64>, f64, Vec<f64>)> = Vec::with_capacity(t);
