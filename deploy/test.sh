@@ -5,4 +5,6 @@
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 bash deploy/setup.sh
+# The service tests start the learner and actor binaries as real processes.
+cargo build --workspace --bins
 cargo test --workspace "$@"

@@ -27,6 +27,8 @@ pub enum Command {
         #[command(subcommand)]
         command: DemosCommand,
     },
+    /// What a running learner is doing (phase, episodes, updates, actors, lag).
+    Status(StatusArgs),
     /// Benchmarks (figures for the docs; nothing here is a test).
     Bench {
         #[command(subcommand)]
@@ -144,4 +146,14 @@ mod tests {
         use clap::CommandFactory;
         Cli::command().debug_assert();
     }
+}
+
+#[derive(Debug, Args)]
+pub struct StatusArgs {
+    /// The learner's gRPC URL.
+    #[arg(long, default_value = "http://127.0.0.1:50051")]
+    pub learner: String,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    pub json: bool,
 }

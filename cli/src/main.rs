@@ -4,6 +4,7 @@
 //! - `awet eval`: the paper's evaluation protocol for a policy.
 //! - `awet demos record | check`: records demonstration files with the scripted expert, or
 //!   validates one.
+//! - `awet status`: a running learner's status over gRPC.
 //! - `awet bench env`: environment steps per second beside raw `mj_step`.
 //!
 //! The binary is thin: parse, run, print `{:#}` of any error and exit 64 for bad usage or
@@ -12,6 +13,7 @@
 mod args;
 mod bench;
 mod commands;
+mod status;
 
 use std::process::ExitCode;
 
@@ -33,6 +35,7 @@ fn main() -> ExitCode {
         Command::Eval(a) => commands::eval(a),
         Command::Demos { command: DemosCommand::Record(a) } => commands::record(a),
         Command::Demos { command: DemosCommand::Check(a) } => commands::check(a),
+        Command::Status(a) => status::status(a),
         Command::Bench { command: BenchCommand::Env(a) } => bench::env(a),
         Command::Bench { command: BenchCommand::Dtw(a) } => bench::dtw(a),
     };

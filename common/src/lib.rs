@@ -11,6 +11,7 @@
 //! - [`replay`]: replays an exact state and action list, for comparisons with Gymnasium.
 //! - [`dtw`]: dynamic time warping, the similarity threshold and the half-episode check.
 //! - [`mlp`]: a trained policy as plain weights: forward pass and file.
+//! - [`rollout`]: one training episode with exploration noise and the half-episode ET check.
 //! - [`npy`]: the minimal `.npy`/`.npz` codec behind [`demos`].
 
 pub mod demos;
@@ -21,4 +22,5 @@ pub mod mlp;
 pub mod npy;
 pub mod policy;
 pub mod replay;
+pub mod rollout;
 pub mod tasks;

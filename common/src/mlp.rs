@@ -33,6 +33,11 @@ impl MlpPolicy {
             .into_iter()
             .map(|(shape, weight, bias)| Dense { input: shape[0], output: shape[1], weight, bias })
             .collect();
+        Self::from_dense(layers)
+    }
+
+    /// From checked layers (each `weight` holds `input × output` values).
+    pub fn from_dense(layers: Vec<Dense>) -> Self {
         MlpPolicy { layers, scratch: [Vec::new(), Vec::new()] }
     }
 

@@ -3,6 +3,7 @@
 //! a reused [`Batch`] of contiguous rows, so sampling allocates nothing.
 
 use awet_common::demos::DemoSet;
+use awet_common::rollout::Episode;
 use rand::Rng;
 
 use crate::awet::mc_returns;
@@ -189,6 +190,15 @@ impl AgentBuffer {
         self.store.done[i] = done as u8 as f32;
         self.head = (self.head + 1) % self.capacity;
         self.len = (self.len + 1).min(self.capacity);
+    }
+
+    /// Appends every transition of a kept episode (none ends in a terminal state: the tasks
+    /// only truncate).
+    pub fn push_episode(&mut self, ep: &Episode) {
+        let (o, a) = (self.store.obs_dim, self.store.act_dim);
+        for t in 0..ep.steps {
+            self.push(&ep.obs[t * o..(t + 1) * o], &ep.act[t * a..(t + 1) * a], ep.rew[t], &ep.next_obs[t * o..(t + 1) * o], false);
+        }
     }
 
     pub fn sample_into(&self, rng: &mut impl Rng, n: usize, out: &mut Batch) {

@@ -51,6 +51,7 @@ pub struct Config {
     pub awet: AwetConfig,
     pub eval: EvalConfig,
     pub actors: ActorsConfig,
+    pub service: ServiceConfig,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -120,6 +121,21 @@ pub struct ActorsConfig {
     pub local: usize,
 }
 
+/// The distributed service (`actors.local = 0`): where it listens, how it paces the actors, and
+/// the shared-memory transport's limits.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ServiceConfig {
+    pub listen: String,
+    pub weights_every: usize,
+    pub max_ahead_steps: usize,
+    pub lockstep: bool,
+    pub shm: bool,
+    pub shm_max_actors: usize,
+    pub shm_buffer: usize,
+    pub max_message_mib: usize,
+}
+
 /// A config that cannot be used, with the file and the field named.
 #[derive(Debug, thiserror::Error)]
 #[error("config {}: {problem}", path.display())]
@@ -182,7 +198,14 @@ impl Config {
         }
         check(self.eval.every > 0, "eval.every", "positive", self.eval.every)?;
         check(self.eval.episodes > 0, "eval.episodes", "positive", self.eval.episodes)?;
-        check(self.actors.local == 1, "actors.local", "1 (the single-process trainer; distributed actors come with the service)", self.actors.local)?;
+        check(self.actors.local <= 1, "actors.local", "1 (environment in process) or 0 (serve actor processes)", self.actors.local)?;
+        let sv = &self.service;
+        check(sv.listen.parse::<std::net::SocketAddr>().is_ok(), "service.listen", "an address like 127.0.0.1:50051", &sv.listen)?;
+        check(sv.weights_every >= 1, "service.weights_every", ">= 1", sv.weights_every)?;
+        check(sv.max_ahead_steps >= on.episode_steps, "service.max_ahead_steps", "at least online.episode_steps", sv.max_ahead_steps)?;
+        check(sv.shm_max_actors >= 1, "service.shm_max_actors", ">= 1", sv.shm_max_actors)?;
+        check(sv.shm_buffer >= 1, "service.shm_buffer", ">= 1", sv.shm_buffer)?;
+        check((1..=1024).contains(&sv.max_message_mib), "service.max_message_mib", "in [1, 1024]", sv.max_message_mib)?;
         Ok(())
     }
 }
@@ -253,6 +276,12 @@ mod tests {
         assert!(e.ends_with("online.batch_size must be between 1 and online.buffer_size, got 300000"), "{e}");
         let e = load_with(&["task=cartpole"]).err().unwrap_or_default();
         assert!(e.contains("unknown variant `cartpole`"), "{e}");
+        let e = load_with(&["service.listen=localhost"]).err().unwrap_or_default();
+        assert!(e.ends_with("service.listen must be an address like 127.0.0.1:50051, got localhost"), "{e}");
+        let e = load_with(&["service.max_ahead_steps=10"]).err().unwrap_or_default();
+        assert!(e.ends_with("service.max_ahead_steps must be at least online.episode_steps, got 10"), "{e}");
+        let e = load_with(&["actors.local=2"]).err().unwrap_or_default();
+        assert!(e.contains("actors.local must be 1"), "{e}");
     }
 
     /// An unknown field in the file is an error that names it.

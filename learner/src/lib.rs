@@ -6,10 +6,14 @@
 //! - [`buffer`]: the expert buffer D_E (with Monte-Carlo returns) and the agent ring buffer D_A.
 //! - [`agent`]: the TD3-based agent: offline stage and online update.
 //! - [`trainer`]: the single-process trainer (the paper's loop) and its run directory.
+//! - [`service`]: the distributed learner: gRPC service, ingest, pacing, weight broadcast.
+//! - [`shm`]: its iceoryx2 shared-memory transport.
 
 pub mod agent;
 pub mod awet;
 pub mod buffer;
 pub mod config;
 pub mod nets;
+pub mod service;
+pub mod shm;
 pub mod trainer;

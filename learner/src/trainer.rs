@@ -20,14 +20,14 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use awet_common::demos::{self, DemoSet};
-use awet_common::dtw::{min_dtw, s_th, DtwScratch, Seq};
+use awet_common::dtw::{s_th, Seq};
 use awet_common::eval::{evaluate, EvalReport};
 use awet_common::experts::expert_for;
 use awet_common::policy::{episode_seed, SeedStream};
+use awet_common::rollout::{roll_out, EarlyTermination, Episode, RolloutScratch, RolloutSpec};
 use awet_common::tasks::{AnyEnv, Env};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal};
 use serde::Serialize;
 
 use crate::agent::{Agent, UpdateMetrics};
@@ -59,6 +59,30 @@ pub struct Report {
     pub first_episode_at_95: Option<usize>,
 }
 
+impl Report {
+    /// The run's identity and final evaluation; counts and times start at zero.
+    pub fn from_eval(cfg: &Config, fin: &EvalReport) -> Self {
+        Report {
+            task: cfg.task.to_string(),
+            preset: format!("{:?}", cfg.preset).to_lowercase(),
+            awet: cfg.awet.enabled,
+            seed: cfg.seed,
+            success_rate: fin.success_rate,
+            mean_return: fin.mean_return,
+            mean_final_distance: fin.mean_final_distance,
+            eval_episodes: fin.episodes,
+            episodes: 0,
+            discarded: 0,
+            failed: 0,
+            updates: 0,
+            s_th: None,
+            offline_seconds: 0.0,
+            wall_seconds: 0.0,
+            first_episode_at_95: None,
+        }
+    }
+}
+
 /// One line of `metrics.jsonl`.
 #[derive(Debug, Serialize)]
 struct EpisodeLine {
@@ -80,12 +104,12 @@ struct EpisodeLine {
 }
 
 #[derive(Debug, Serialize)]
-struct EvalLine<'a> {
-    episodes_kept: usize,
-    updates: u64,
-    wall_seconds: f64,
+pub(crate) struct EvalLine<'a> {
+    pub episodes_kept: usize,
+    pub updates: u64,
+    pub wall_seconds: f64,
     #[serde(flatten)]
-    report: &'a EvalReport,
+    pub report: &'a EvalReport,
 }
 
 /// Why a run could not go on.
@@ -99,8 +123,8 @@ pub enum TrainError {
     Record(#[from] demos::RecordError),
     #[error(transparent)]
     Env(#[from] awet_common::tasks::EnvError),
-    #[error("online.exploration_sigma {0} is not a valid standard deviation")]
-    BadSigma(f64),
+    #[error("cannot serve on {0}: {1}")]
+    Listen(String, String),
     #[error("demo file has {have} episodes, demos.count asks for {want}")]
     TooFewDemos { have: usize, want: usize },
 }
@@ -122,6 +146,82 @@ pub fn load_or_record_demos(cfg: &Config, log: &mut dyn FnMut(&str)) -> Result<D
     Ok(set)
 }
 
+/// What the offline stage leaves: D_E, S_th, and its duration.
+#[derive(Debug, Default)]
+pub struct Offline {
+    pub expert: Option<ExpertBuffer>,
+    pub threshold: Option<f64>,
+    pub seconds: f64,
+}
+
+/// The phases of a run, as status queries report them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Phase {
+    PretrainCritic,
+    PretrainActor,
+    Online,
+    Done,
+}
+
+impl Phase {
+    pub fn name(self) -> &'static str {
+        match self {
+            Phase::PretrainCritic => "pretrain-critic",
+            Phase::PretrainActor => "pretrain-actor",
+            Phase::Online => "online",
+            Phase::Done => "done",
+        }
+    }
+}
+
+/// The offline stage (spec §2) when AWET is on: loads (or records) the demos, builds D_E and
+/// S_th, pre-trains the critics and then the actor. `phase` hears each phase as it starts.
+pub fn offline_stage(
+    cfg: &Config,
+    agent: &mut Agent,
+    rng: &mut ChaCha8Rng,
+    log: &mut dyn FnMut(&str),
+    phase: &mut dyn FnMut(Phase),
+) -> Result<Offline, TrainError> {
+    if !cfg.awet.enabled {
+        return Ok(Offline::default());
+    }
+    let set = load_or_record_demos(cfg, log)?;
+    let half = cfg.online.episode_steps / 2;
+    let obs_dim = set.obs_dim;
+    let d_e = ExpertBuffer::new(&set, cfg.demos.count, cfg.online.gamma, rng);
+    let prefixes: Vec<Seq<'_>> = d_e.episodes.iter().map(|e| Seq::new(&e[..half * obs_dim], obs_dim)).collect();
+    let s = s_th(&prefixes, cfg.awet.s_th, cfg.dtw_band());
+    log(&format!("D_E: {} transitions from {} demos, mean Q_E {:.3}, S_th = {s:.4}", d_e.len(), cfg.demos.count, d_e.mean_q_e()));
+    let t0 = Instant::now();
+    phase(Phase::PretrainCritic);
+    let lc = agent.pretrain_critics(&d_e, cfg.offline.critic_steps, rng, |k| {
+        if k % 250 == 0 {
+            log(&format!("pretrain-critic {k}/{}", cfg.offline.critic_steps));
+        }
+    });
+    phase(Phase::PretrainActor);
+    let la = agent.pretrain_actor(&d_e, cfg.offline.actor_steps, rng, |k| {
+        if k % 250 == 0 {
+            log(&format!("pretrain-actor {k}/{}", cfg.offline.actor_steps));
+        }
+    });
+    let seconds = t0.elapsed().as_secs_f64();
+    log(&format!("offline stage: critic losses {:.4} {:.4}, actor loss {la:.4}, {seconds:.1} s", lc[0], lc[1]));
+    Ok(Offline { expert: Some(d_e), threshold: Some(s), seconds })
+}
+
+/// The ET check of the config, when AWET and ET are on: S_th and the expert prefixes (the first
+/// T/2 observations of every demonstration in D_E).
+pub fn early_termination(cfg: &Config, expert: Option<&ExpertBuffer>, s_th: Option<f64>, obs_dim: usize) -> Option<EarlyTermination> {
+    let (expert, s_th) = (expert?, s_th?);
+    (cfg.awet.enabled && cfg.awet.early_termination).then(|| EarlyTermination {
+        s_th,
+        band: cfg.dtw_band(),
+        prefixes: expert.episodes.iter().map(|ep| ep[..cfg.online.episode_steps / 2 * obs_dim].to_vec()).collect(),
+    })
+}
+
 /// Runs one training run into `run_dir`. `log` receives progress lines.
 pub fn run(cfg: &Config, run_dir: &Path, log: &mut dyn FnMut(&str)) -> Result<Report, TrainError> {
     let io = |source| TrainError::RunDir { path: run_dir.to_owned(), source };
@@ -140,98 +240,44 @@ pub fn run(cfg: &Config, run_dir: &Path, log: &mut dyn FnMut(&str)) -> Result<Re
     let mut agent = Agent::new(cfg, obs_dim, act_dim);
     let sizes = agent.batch_sizes();
     let t = cfg.online.episode_steps;
-    let half = t / 2;
 
-    // Offline stage.
-    let mut expert: Option<ExpertBuffer> = None;
-    let mut threshold = None;
-    let mut offline_seconds = 0.0;
-    if cfg.awet.enabled {
-        let set = load_or_record_demos(cfg, log)?;
-        let d_e = ExpertBuffer::new(&set, cfg.demos.count, cfg.online.gamma, &mut rng);
-        let prefixes: Vec<Seq<'_>> = d_e.episodes.iter().map(|e| Seq::new(&e[..half * obs_dim], obs_dim)).collect();
-        let s = s_th(&prefixes, cfg.awet.s_th, cfg.dtw_band());
-        threshold = Some(s);
-        log(&format!("D_E: {} transitions from {} demos, mean Q_E {:.3}, S_th = {s:.4}", d_e.len(), cfg.demos.count, d_e.mean_q_e()));
-        let t0 = Instant::now();
-        let lc = agent.pretrain_critics(&d_e, cfg.offline.critic_steps, &mut rng, |k| {
-            if k % 250 == 0 {
-                log(&format!("pretrain-critic {k}/{}", cfg.offline.critic_steps));
-            }
-        });
-        let la = agent.pretrain_actor(&d_e, cfg.offline.actor_steps, &mut rng, |k| {
-            if k % 250 == 0 {
-                log(&format!("pretrain-actor {k}/{}", cfg.offline.actor_steps));
-            }
-        });
-        offline_seconds = t0.elapsed().as_secs_f64();
-        log(&format!("offline stage: critic losses {:.4} {:.4}, actor loss {la:.4}, {offline_seconds:.1} s", lc[0], lc[1]));
-        expert = Some(d_e);
-    }
-    let prefixes: Vec<Vec<f64>> = expert
-        .as_ref()
-        .map(|e| e.episodes.iter().map(|ep| ep[..half * obs_dim].to_vec()).collect())
-        .unwrap_or_default();
+    let Offline { expert, threshold, seconds: offline_seconds } = offline_stage(cfg, &mut agent, &mut rng, log, &mut |_| {})?;
+    let spec = RolloutSpec {
+        episode_steps: t,
+        exploration_sigma: cfg.online.exploration_sigma,
+        early_termination: early_termination(cfg, expert.as_ref(), threshold, obs_dim),
+    };
 
     // Online stage.
     let mut d_a = AgentBuffer::new(obs_dim, act_dim, cfg.online.buffer_size);
     let (mut batch_a, mut batch_e) = (Batch::default(), Batch::default());
-    // exploration_sigma is validated finite and >= 0, which Normal accepts.
-    let noise = Normal::new(0.0, cfg.online.exploration_sigma).map_err(|_| TrainError::BadSigma(cfg.online.exploration_sigma))?;
-    let mut scratch = DtwScratch::default();
-    let (mut normalized, mut action) = (vec![0.0; act_dim], vec![0.0; act_dim]);
-    let mut episode: Vec<(Vec<f64>, Vec<f64>, f64, Vec<f64>)> = Vec::with_capacity(t);
-    let mut seen: Vec<f64> = Vec::with_capacity((half + 1) * obs_dim);
+    let mut scratch = RolloutScratch::default();
+    let mut episode = Episode::default();
     let (mut kept, mut discarded, mut failed) = (0usize, 0usize, 0usize);
     let mut first_at_95 = None;
+    if cfg.awet.enabled {
+        // Where the offline stage leaves the policy: the learning curve's first point.
+        let report = evaluate(&mut eval_env, &mut agent.policy(), cfg.eval.episodes, cfg.seed);
+        let l = EvalLine { episodes_kept: 0, updates: agent.updates(), wall_seconds: start.elapsed().as_secs_f64(), report: &report };
+        writeln!(evals, "{}", serde_json::to_string(&l).unwrap_or_default()).map_err(io)?;
+        evals.flush().map_err(io)?;
+        log(&format!("after the offline stage: eval success {:.0}%, return {:.2}", 100.0 * report.success_rate, report.mean_return));
+    }
     let max_attempts = 20 * cfg.online.episodes;
     let mut attempt = 0;
     while kept < cfg.online.episodes && attempt < max_attempts {
-        let mut policy = agent.policy();
         let seed = episode_seed(cfg.seed, SeedStream::Train, attempt as u64);
         attempt += 1;
-        env.reset(seed)?;
-        episode.clear();
-        seen.clear();
-        seen.extend_from_slice(env.observation());
-        let (mut ret, mut dtw_s, mut keep, mut error) = (0.0, None, true, false);
-        for step in 0..t {
-            let obs = env.observation().to_vec();
-            policy.forward(&obs, &mut normalized);
-            for a in normalized.iter_mut() {
-                *a = (*a + noise.sample(&mut rng)).clamp(-1.0, 1.0);
-            }
-            spec.scale_action(&normalized, &mut action);
-            let out = match env.step(&action) {
-                Ok(o) => o,
-                Err(_) => {
-                    error = true;
-                    break;
-                }
-            };
-            ret += out.reward;
-            episode.push((obs, normalized.clone(), out.reward, env.observation().to_vec()));
-            if step < half {
-                seen.extend_from_slice(env.observation());
-            }
-            if step + 1 == half && cfg.awet.enabled && cfg.awet.early_termination {
-                let experts: Vec<Seq<'_>> = prefixes.iter().map(|p| Seq::new(p, obs_dim)).collect();
-                let s = min_dtw(Seq::new(&seen, obs_dim), &experts, cfg.dtw_band(), threshold, &mut scratch);
-                dtw_s = Some(s);
-                if threshold.is_some_and(|th| s > th) {
-                    keep = false;
-                    break;
-                }
-            }
-        }
+        roll_out(&mut env, &mut agent.policy(), &spec, seed, &mut rng, &mut scratch, &mut episode)?;
+        let (keep, error) = (episode.kept, episode.failed);
         let mut line = EpisodeLine {
             attempt,
             kept_index: None,
             kept: keep && !error,
             failed: error,
-            episode_return: ret,
-            dtw: dtw_s,
-            steps: episode.len(),
+            episode_return: episode.episode_return,
+            dtw: episode.dtw,
+            steps: episode.steps,
             updates: agent.updates(),
             a_a: None,
             a_a_out_of_range: 0,
@@ -246,12 +292,10 @@ pub fn run(cfg: &Config, run_dir: &Path, log: &mut dyn FnMut(&str)) -> Result<Re
         } else if !keep {
             discarded += 1;
         } else {
-            for (o, a, r, o2) in &episode {
-                d_a.push(o, a, *r, o2, false);
-            }
+            d_a.push_episode(&episode);
             kept += 1;
             line.kept_index = Some(kept);
-            let n_updates = (episode.len() as f64 * cfg.online.updates_per_step).round() as usize;
+            let n_updates = (episode.steps as f64 * cfg.online.updates_per_step).round() as usize;
             let mut sum = Summary::default();
             for _ in 0..n_updates {
                 d_a.sample_into(&mut rng, sizes.agent, &mut batch_a);
@@ -296,14 +340,6 @@ pub fn run(cfg: &Config, run_dir: &Path, log: &mut dyn FnMut(&str)) -> Result<Re
     writeln!(evals, "{}", serde_json::to_string(&l).unwrap_or_default()).map_err(io)?;
     evals.flush().map_err(io)?;
     let report = Report {
-        task: cfg.task.to_string(),
-        preset: format!("{:?}", cfg.preset).to_lowercase(),
-        awet: cfg.awet.enabled,
-        seed: cfg.seed,
-        success_rate: fin.success_rate,
-        mean_return: fin.mean_return,
-        mean_final_distance: fin.mean_final_distance,
-        eval_episodes: fin.episodes,
         episodes: kept,
         discarded,
         failed,
@@ -312,6 +348,7 @@ pub fn run(cfg: &Config, run_dir: &Path, log: &mut dyn FnMut(&str)) -> Result<Re
         offline_seconds,
         wall_seconds: start.elapsed().as_secs_f64(),
         first_episode_at_95: first_at_95,
+        ..Report::from_eval(cfg, &fin)
     };
     std::fs::write(run_dir.join("report.json"), serde_json::to_string_pretty(&report).unwrap_or_default()).map_err(io)?;
     log(&format!(
@@ -326,7 +363,7 @@ pub fn run(cfg: &Config, run_dir: &Path, log: &mut dyn FnMut(&str)) -> Result<Re
 
 /// Means of one episode's update metrics.
 #[derive(Debug, Default)]
-struct Summary {
+pub(crate) struct Summary {
     n: usize,
     n_actor: usize,
     a_a: f64,
@@ -337,8 +374,19 @@ struct Summary {
     q_expert: f64,
 }
 
+/// The means a [`Summary`] gives (`None` for an episode without updates).
+#[derive(Debug, Default, Serialize)]
+pub(crate) struct Means {
+    pub a_a: Option<f64>,
+    pub a_a_out_of_range: usize,
+    pub critic_loss: Option<[f64; 2]>,
+    pub actor_loss: Option<f64>,
+    pub q_agent: Option<f64>,
+    pub q_expert: Option<f64>,
+}
+
 impl Summary {
-    fn add(&mut self, m: &UpdateMetrics) {
+    pub(crate) fn add(&mut self, m: &UpdateMetrics) {
         self.n += 1;
         self.a_a += m.a_a;
         self.out_of_range += m.a_a_out_of_range as usize;
@@ -352,16 +400,24 @@ impl Summary {
         }
     }
 
-    fn fill(&self, line: &mut EpisodeLine) {
+    pub(crate) fn means(&self) -> Means {
         if self.n == 0 {
-            return;
+            return Means::default();
         }
         let n = self.n as f64;
-        line.a_a = Some(self.a_a / n);
-        line.a_a_out_of_range = self.out_of_range;
-        line.critic_loss = Some([self.critic[0] / n, self.critic[1] / n]);
-        line.q_agent = Some(self.q_agent / n);
-        line.q_expert = Some(self.q_expert / n);
-        line.actor_loss = (self.n_actor > 0).then(|| self.actor / self.n_actor as f64);
+        Means {
+            a_a: Some(self.a_a / n),
+            a_a_out_of_range: self.out_of_range,
+            critic_loss: Some([self.critic[0] / n, self.critic[1] / n]),
+            actor_loss: (self.n_actor > 0).then(|| self.actor / self.n_actor as f64),
+            q_agent: Some(self.q_agent / n),
+            q_expert: Some(self.q_expert / n),
+        }
+    }
+
+    fn fill(&self, line: &mut EpisodeLine) {
+        let m = self.means();
+        (line.a_a, line.a_a_out_of_range, line.critic_loss) = (m.a_a, m.a_a_out_of_range, m.critic_loss);
+        (line.actor_loss, line.q_agent, line.q_expert) = (m.actor_loss, m.q_agent, m.q_expert);
     }
 }

@@ -8,6 +8,8 @@ use std::process::{Command, Stdio};
 
 use awet_common::tasks::{PhysState, TaskName};
 
+pub mod procs;
+
 /// The repository root.
 pub fn repo_root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")

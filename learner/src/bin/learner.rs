@@ -1,15 +1,16 @@
-//! `learner --config FILE [--run-dir DIR] [--set key=value]...`: the single-process trainer
-//! (config `[actors] local = 1`). Thin: parse, load and validate the config, run, map the error
+//! `learner --config FILE [--run-dir DIR] [--listen ADDR] [--set key=value]...`: the
+//! single-process trainer (config `[actors] local = 1`) or the distributed service that actor
+//! processes join (`local = 0`). Thin: parse, load and validate the config, run, map the error
 //! to an exit code (64 for bad usage or config).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use awet_learner::config::Config;
-use awet_learner::trainer;
+use awet_learner::{service, trainer};
 use clap::Parser;
 
-/// Train AWET (or plain TD3) on one task, the environment in process.
+/// Train AWET (or plain TD3) on one task: the environment in process, or served to actors.
 #[derive(Debug, Parser)]
 #[command(name = "learner", version)]
 struct Cli {
@@ -22,6 +23,9 @@ struct Cli {
     /// Override a config field by its dotted path, e.g. --set online.episodes=300 (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     overrides: Vec<String>,
+    /// The service's listen address (overrides service.listen).
+    #[arg(long)]
+    listen: Option<String>,
 }
 
 fn main() -> ExitCode {
@@ -33,15 +37,21 @@ fn main() -> ExitCode {
             return ExitCode::from(code);
         }
     };
-    let cfg = match Config::load(&cli.config, &cli.overrides) {
+    let mut overrides = cli.overrides.clone();
+    if let Some(addr) = &cli.listen {
+        overrides.push(format!("service.listen=\"{addr}\""));
+    }
+    let cfg = match Config::load(&cli.config, &overrides) {
         Ok(c) => c,
         Err(e) => {
             eprintln!("learner: {e}");
             return ExitCode::from(64);
         }
     };
-    let run_dir = cli.run_dir.unwrap_or_else(|| PathBuf::from(format!("runs/{}-seed{}", cfg.task, cfg.seed)));
-    match trainer::run(&cfg, &run_dir, &mut |line| eprintln!("learner: {line}")) {
+    let run_dir = cli.run_dir.unwrap_or_else(|| service::default_run_dir(&cfg));
+    let mut log = |line: &str| eprintln!("learner: {line}");
+    let result = if cfg.actors.local == 1 { trainer::run(&cfg, &run_dir, &mut log) } else { service::run(&cfg, &run_dir, &mut log) };
+    match result {
         Ok(_) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("learner: {e}");

@@ -1,0 +1,220 @@
+//! The gRPC transport: a bidirectional rollout stream whose acks confirm each delivery, and a
+//! weights subscription fed by a background task. On any failure it re-registers with backoff
+//! and resends the unacknowledged rollout (the learner drops duplicates, so each arrives once).
+
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use awet_proto::v1 as pb;
+use awet_proto::v1::learner_client::LearnerClient;
+use tokio::runtime::Handle;
+use tokio::sync::mpsc;
+use tonic::transport::{Channel, Endpoint};
+
+use crate::transport::{rollout_to_wire, weights_from_wire, Flow, Shipment, Transport, Weights};
+
+/// The largest message either side accepts, matching the learner's default.
+pub const MAX_MESSAGE: usize = 16 * 1024 * 1024;
+
+/// Connects to `url`, retrying with backoff (0.1 s doubling to 2 s) for up to `patience`.
+pub async fn connect(url: &str, patience: Duration) -> Result<LearnerClient<Channel>, String> {
+    let endpoint = Endpoint::from_shared(url.to_owned()).map_err(|e| format!("learner URL {url}: {e}"))?.connect_timeout(Duration::from_secs(2));
+    let start = tokio::time::Instant::now();
+    let mut wait = Duration::from_millis(100);
+    loop {
+        match endpoint.connect().await {
+            Ok(ch) => return Ok(LearnerClient::new(ch).max_decoding_message_size(MAX_MESSAGE).max_encoding_message_size(MAX_MESSAGE)),
+            Err(e) if start.elapsed() >= patience => return Err(format!("learner {url} unreachable for {:.0} s: {e}", patience.as_secs_f64())),
+            Err(_) => {}
+        }
+        tokio::time::sleep(wait).await;
+        wait = (wait * 2).min(Duration::from_secs(2));
+    }
+}
+
+/// Registers, retrying while the learner is unreachable or still in its offline stage.
+pub async fn register(url: &str, actor_id: u32, transport: &str, patience: Duration) -> Result<(LearnerClient<Channel>, pb::RegisterReply), String> {
+    let start = tokio::time::Instant::now();
+    let mut wait = Duration::from_millis(100);
+    loop {
+        let left = patience.saturating_sub(start.elapsed());
+        let mut client = connect(url, left).await?;
+        match client.register(pb::RegisterRequest { actor_id, transport: transport.to_owned() }).await {
+            Ok(r) => return Ok((client, r.into_inner())),
+            Err(s) if matches!(s.code(), tonic::Code::Unavailable | tonic::Code::Unknown) && start.elapsed() < patience => {}
+            Err(s) => return Err(format!("registering with {url}: {}", s.message())),
+        }
+        tokio::time::sleep(wait).await;
+        wait = (wait * 2).min(Duration::from_secs(2));
+    }
+}
+
+/// The newest weights the subscription task has seen.
+#[derive(Debug, Default)]
+struct Latest {
+    weights: Option<Weights>,
+    fresh: bool,
+    error: Option<String>,
+}
+
+/// Keeps a weights subscription open (reconnecting) and stores the newest version.
+pub fn spawn_weights(handle: &Handle, url: String, actor_id: u32, obs_dim: usize, act_dim: usize, patience: Duration) -> WeightsFeed {
+    let latest = Arc::new(Mutex::new(Latest::default()));
+    let shared = latest.clone();
+    handle.spawn(async move {
+        loop {
+            let Ok(mut client) = connect(&url, patience).await else {
+                lock(&shared).error = Some(format!("learner {url} unreachable"));
+                return;
+            };
+            if let Ok(stream) = client.subscribe_weights(pb::WeightsRequest { actor_id }).await {
+                let mut stream = stream.into_inner();
+                while let Ok(Some(w)) = stream.message().await {
+                    match weights_from_wire(&w, obs_dim, act_dim) {
+                        Ok(w) => {
+                            let done = w.done;
+                            let mut l = lock(&shared);
+                            l.weights = Some(w);
+                            l.fresh = true;
+                            if done {
+                                return;
+                            }
+                        }
+                        Err(e) => lock(&shared).error = Some(e),
+                    }
+                }
+            }
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        }
+    });
+    WeightsFeed { latest }
+}
+
+fn lock(m: &Mutex<Latest>) -> std::sync::MutexGuard<'_, Latest> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// The actor's side of [`spawn_weights`].
+#[derive(Debug, Clone)]
+pub struct WeightsFeed {
+    latest: Arc<Mutex<Latest>>,
+}
+
+impl WeightsFeed {
+    /// Newer weights than the last call returned.
+    pub fn poll(&self) -> Option<Weights> {
+        let mut l = lock(&self.latest);
+        if let Some(e) = l.error.take() {
+            eprintln!("actor: {e}");
+        }
+        if !l.fresh {
+            return None;
+        }
+        l.fresh = false;
+        l.weights.clone()
+    }
+}
+
+/// One open rollout stream.
+struct Stream {
+    tx: mpsc::Sender<pb::ActorMessage>,
+    acks: tonic::Streaming<pb::SubmitAck>,
+}
+
+/// The gRPC transport.
+pub struct GrpcTransport {
+    handle: Handle,
+    url: String,
+    actor_id: u32,
+    patience: Duration,
+    stream: Option<Stream>,
+    weights: WeightsFeed,
+}
+
+impl std::fmt::Debug for GrpcTransport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("GrpcTransport").field("url", &self.url).field("actor_id", &self.actor_id).finish_non_exhaustive()
+    }
+}
+
+impl GrpcTransport {
+    pub fn new(handle: Handle, url: &str, actor_id: u32, weights: WeightsFeed, patience: Duration) -> Self {
+        GrpcTransport { handle, url: url.to_owned(), actor_id, patience, stream: None, weights }
+    }
+
+    fn open(&mut self) -> Result<(), String> {
+        let (url, id, patience) = (self.url.clone(), self.actor_id, self.patience);
+        let stream = self.handle.block_on(async move {
+            let (mut client, _) = register(&url, id, "grpc", patience).await?;
+            let (tx, rx) = mpsc::channel(2);
+            let acks = client
+                .submit_rollouts(tokio_stream::wrappers::ReceiverStream::new(rx))
+                .await
+                .map_err(|s| format!("opening the rollout stream: {}", s.message()))?
+                .into_inner();
+            Ok::<_, String>(Stream { tx, acks })
+        })?;
+        self.stream = Some(stream);
+        Ok(())
+    }
+
+    /// Sends one message and waits for its ack; reconnects and resends on transport failures.
+    fn send(&mut self, msg: pb::ActorMessage) -> Result<Flow, String> {
+        let mut wait = Duration::from_millis(100);
+        let start = std::time::Instant::now();
+        loop {
+            if self.stream.is_none()
+                && let Err(e) = self.open()
+            {
+                return Err(e);
+            }
+            let Some(stream) = self.stream.as_mut() else { continue };
+            let msg2 = msg.clone();
+            let result = self.handle.block_on(async {
+                stream.tx.send(msg2).await.map_err(|_| None)?;
+                match stream.acks.message().await {
+                    Ok(Some(ack)) => Ok(ack),
+                    Ok(None) => Err(None),
+                    Err(s) => Err(Some(s)),
+                }
+            });
+            match result {
+                Ok(ack) if ack.done => return Ok(Flow::Done),
+                Ok(ack) if ack.accepted => return Ok(Flow::Continue),
+                Ok(ack) => return Err(format!("learner rejected the rollout: {}", ack.reason)),
+                Err(Some(s)) if matches!(s.code(), tonic::Code::InvalidArgument | tonic::Code::FailedPrecondition) => {
+                    return Err(format!("learner rejected the rollout: {}", s.message()));
+                }
+                Err(_) => {
+                    // The connection broke: reconnect and resend (at most once more stored).
+                    self.stream = None;
+                    if start.elapsed() > self.patience {
+                        return Err(format!("learner {} unreachable", self.url));
+                    }
+                    std::thread::sleep(wait);
+                    wait = (wait * 2).min(Duration::from_secs(2));
+                }
+            }
+        }
+    }
+}
+
+impl Transport for GrpcTransport {
+    fn ship(&mut self, s: &Shipment<'_>) -> Result<Flow, String> {
+        self.send(pb::ActorMessage { kind: Some(pb::actor_message::Kind::Rollout(rollout_to_wire(s))) })
+    }
+
+    fn discarded(&mut self, actor_id: u32, count: u64) -> Result<Flow, String> {
+        self.send(pb::ActorMessage { kind: Some(pb::actor_message::Kind::Discarded(pb::Discarded { actor_id, count, last: false })) })
+    }
+
+    fn last(&mut self, actor_id: u32, discarded: u64) -> Result<(), String> {
+        // The learner may be gone already: do not wait long for it.
+        self.patience = self.patience.min(Duration::from_secs(3));
+        self.send(pb::ActorMessage { kind: Some(pb::actor_message::Kind::Discarded(pb::Discarded { actor_id, count: discarded, last: true })) }).map(|_| ())
+    }
+
+    fn poll_weights(&mut self) -> Option<Weights> {
+        self.weights.poll()
+    }
+}

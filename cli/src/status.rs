@@ -1,0 +1,46 @@
+//! `awet status --learner URL [--json]`.
+
+use std::time::Duration;
+
+use anyhow::Context;
+use awet_proto::v1::learner_client::LearnerClient;
+use awet_proto::v1::StatusRequest;
+
+use crate::args::StatusArgs;
+use crate::{usage, Failure};
+
+pub fn status(a: StatusArgs) -> Result<(), Failure> {
+    let endpoint = tonic::transport::Endpoint::from_shared(a.learner.clone())
+        .map_err(|e| usage(anyhow::anyhow!("--learner {}: {e}", a.learner)))?
+        .connect_timeout(Duration::from_secs(3))
+        .timeout(Duration::from_secs(10));
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    let s = rt
+        .block_on(async {
+            let channel = endpoint.connect().await?;
+            let reply = LearnerClient::new(channel).status(StatusRequest {}).await?;
+            Ok::<_, anyhow::Error>(reply.into_inner())
+        })
+        .with_context(|| format!("asking {} for its status", a.learner))?;
+    if a.json {
+        println!("{}", awet_proto::status_json(&s));
+        return Ok(());
+    }
+    println!("phase               {} ({})", s.phase, s.task);
+    println!("episodes kept       {} / {} ({} steps)", s.episodes_kept, s.episode_budget, s.steps_kept);
+    println!("episodes discarded  {} (by the actors' ET check)", s.episodes_discarded);
+    println!("updates             {} ({:.1} per second)", s.updates, s.updates_per_second);
+    println!("policy version      {} (max lag {})", s.policy_version, s.max_lag);
+    if s.last_eval_success >= 0.0 {
+        println!("last evaluation     {:.0}% at {} episodes", 100.0 * s.last_eval_success, s.last_eval_episodes);
+    }
+    println!("A_A, mean Q         {:.3}, agent {:.3}, expert {:.3}", s.a_a, s.q_agent, s.q_expert);
+    println!("buffers             D_A {}, D_E {}", s.agent_buffer, s.expert_buffer);
+    println!("rejected rollouts   {}", s.rejected);
+    println!("wall time           {:.0} s", s.wall_seconds);
+    println!("{:>5} {:>9} {:>8} {:>10} {:>9} {:>5} {:>10}", "actor", "transport", "kept", "discarded", "rejected", "lag", "last seen");
+    for r in &s.actors {
+        println!("{:>5} {:>9} {:>8} {:>10} {:>9} {:>5} {:>9.1}s", r.id, r.transport, r.kept, r.discarded, r.rejected, r.lag, r.last_seen_seconds);
+    }
+    Ok(())
+}

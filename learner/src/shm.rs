@@ -1,0 +1,145 @@
+//! The learner's shared-memory transport (iceoryx2): takes rollouts from same-host actors into
+//! the same ingest path as gRPC, and publishes the weights. Runs on its own thread, since
+//! iceoryx2 ports stay on the thread that made them. While ingest holds a rollout back
+//! (backpressure), this thread stops reading, the queue fills, and the actors' publishers block.
+
+use std::sync::mpsc::{Receiver, Sender, TryRecvError};
+use std::sync::Arc;
+use std::time::Duration;
+
+use awet_proto::shm::{self, RolloutHeader, WeightsHeader, KIND_DISCARDED, KIND_LAST, KIND_ROLLOUT, MAX_LAYERS};
+use awet_proto::v1 as pb;
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+
+use crate::service::{Incoming, Reject, Shared};
+
+/// Serves until the process ends. `ready` hears whether the services could be made.
+pub fn serve(
+    shared: &Shared,
+    port: u16,
+    max_actors: usize,
+    buffer: usize,
+    weights: Receiver<Arc<pb::PolicyWeights>>,
+    ready: Sender<Result<(), String>>,
+) {
+    let ports = (|| {
+        let node = {
+            set_log_level(LogLevel::Error);
+            NodeBuilder::new().create::<ipc::Service>()
+        }.map_err(|e| format!("iceoryx2 node: {e:?}"))?;
+        let rollouts = shm::learner_rollouts(&node, &shm::rollout_service(port), max_actors, buffer)?;
+        // Sized for the policy as first published; larger ones reallocate.
+        let publisher = shm::learner_weights(&node, &shm::weights_service(port), max_actors, 1 << 16)?;
+        Ok::<_, String>((node, rollouts, publisher))
+    })();
+    let (_node, rollouts, publisher) = match ports {
+        Ok(p) => {
+            let _ = ready.send(Ok(()));
+            p
+        }
+        Err(e) => {
+            let _ = ready.send(Err(e));
+            return;
+        }
+    };
+    let mut last_connect = std::time::Instant::now();
+    loop {
+        let mut busy = false;
+        // New subscribers get the newest weights (history) when connections update.
+        if last_connect.elapsed() > Duration::from_millis(10) {
+            last_connect = std::time::Instant::now();
+            if let Err(e) = publisher.update_connections() {
+                eprintln!("learner: shared-memory weights connections: {e:?}");
+            }
+        }
+
+        match weights.try_recv() {
+            Ok(w) => {
+                busy = true;
+                if let Err(e) = publish(&publisher, &w) {
+                    eprintln!("learner: shared-memory weights v{}: {e}", w.version);
+                }
+                // After the final weights the thread keeps reading (rollouts still queued are
+                // counted as late, and no actor stays blocked) until the process ends.
+            }
+            Err(TryRecvError::Empty) => {}
+            Err(TryRecvError::Disconnected) => {}
+        }
+        match rollouts.receive() {
+            Ok(Some(sample)) => {
+                busy = true;
+                let h = *sample.user_header();
+                let result = match h.kind {
+                    KIND_DISCARDED => shared.discarded(h.actor_id, h.discarded_since_last, false),
+                    KIND_LAST => shared.discarded(h.actor_id, h.discarded_since_last, true),
+                    KIND_ROLLOUT => match incoming(&h, sample.payload()) {
+                        Ok(r) => shared.ingest(r),
+                        Err(problem) => Err(shared.reject_malformed(h.actor_id, h.episode, problem)),
+                    },
+                    k => Err(shared.reject_malformed(h.actor_id, h.episode, format!("unknown sample kind {k}"))),
+                };
+                match result {
+                    Ok(()) | Err(Reject::Done) => {}
+                    Err(e) => eprintln!("learner: shared memory: rejected: {e}"),
+                }
+            }
+            Ok(None) => {}
+            Err(e) => eprintln!("learner: shared-memory receive: {e:?}"),
+        }
+        if !busy {
+            std::thread::sleep(Duration::from_micros(500));
+        }
+    }
+}
+
+/// A rollout sample as an [`Incoming`], if its header and payload agree.
+fn incoming(h: &RolloutHeader, payload: &[f32]) -> Result<Incoming, String> {
+    let (t, o, a) = (h.steps as usize, h.obs_dim as usize, h.act_dim as usize);
+    let want = shm::rollout_len(t, o, a);
+    if payload.len() != want {
+        return Err(format!("payload holds {} values, the header's {t} steps × (2 × {o} + {a} + 1) make {want}", payload.len()));
+    }
+    let (obs, rest) = payload.split_at(t * o);
+    let (act, rest) = rest.split_at(t * a);
+    let (rew, next_obs) = rest.split_at(t);
+    Ok(Incoming {
+        actor_id: h.actor_id,
+        episode: h.episode,
+        episode_seed: h.episode_seed,
+        policy_version: h.policy_version,
+        kept: h.kept != 0,
+        dtw: h.dtw,
+        episode_return: h.episode_return,
+        steps: t,
+        obs: obs.to_vec(),
+        act: act.to_vec(),
+        rew: rew.to_vec(),
+        next_obs: next_obs.to_vec(),
+        discarded_since_last: h.discarded_since_last,
+    })
+}
+
+fn publish(publisher: &shm::WeightsPublisher, w: &pb::PolicyWeights) -> Result<(), String> {
+    if w.layers.len() > MAX_LAYERS {
+        return Err(format!("{} layers; shared memory carries at most {MAX_LAYERS}", w.layers.len()));
+    }
+    let mut header = WeightsHeader { version: w.version, updates: w.updates, done: w.done as u32, layers: w.layers.len() as u32, sizes: [0; MAX_LAYERS + 1] };
+    for (i, l) in w.layers.iter().enumerate() {
+        header.sizes[i] = l.inputs;
+        header.sizes[i + 1] = l.outputs;
+    }
+    let len = shm::weights_len(&header);
+    let mut sample = publisher.loan_slice_uninit(len).map_err(|e| format!("loan: {e:?}"))?;
+    *sample.user_header_mut() = header;
+    let mut values = Vec::with_capacity(len);
+    for l in &w.layers {
+        values.extend_from_slice(&l.weight);
+        values.extend_from_slice(&l.bias);
+    }
+    if values.len() != len {
+        return Err("layer sizes do not match their values".into());
+    }
+    sample.write_from_slice(&values).send().map_err(|e| format!("send: {e:?}"))?;
+    Ok(())
+}

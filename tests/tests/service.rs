@@ -1,0 +1,270 @@
+//! The distributed service as real processes: a learner and actors over gRPC, shared memory and
+//! both; bad rollouts; an actor killed and restarted; an actor that starts before its learner;
+//! lockstep. Each run checks that every kept rollout arrived exactly once (actor and learner
+//! counts agree), that discarded ones never reached D_A, that policy versions advanced and that
+//! status reports it all.
+
+use std::path::Path;
+use std::time::Duration;
+
+use awet_proto::v1 as pb;
+use awet_proto::v1::learner_client::LearnerClient;
+use awet_tests::procs::{actor, learner, read_json, Proc};
+use serde_json::Value;
+
+const T: u64 = 50;
+const LIMIT: Duration = Duration::from_secs(600);
+
+/// Short runs: a small offline stage and few, short evaluations.
+fn quick(budget: u64) -> Vec<String> {
+    [
+        format!("online.episodes={budget}"),
+        "offline.critic_steps=100".into(),
+        "offline.actor_steps=100".into(),
+        format!("eval.every={}", budget / 2),
+        "eval.episodes=5".into(),
+        "service.weights_every=25".into(),
+        "service.max_ahead_steps=200".into(),
+    ]
+    .to_vec()
+}
+
+fn refs(v: &[String]) -> Vec<&str> {
+    v.iter().map(String::as_str).collect()
+}
+
+fn summary(out: &str) -> Value {
+    let line = out.lines().last().unwrap_or_else(|| panic!("actor printed no summary: {out:?}"));
+    serde_json::from_str(line).unwrap_or_else(|e| panic!("actor summary {line}: {e}"))
+}
+
+fn u(v: &Value, k: &str) -> u64 {
+    v[k].as_u64().unwrap_or_else(|| panic!("{k} missing in {v}"))
+}
+
+/// The run's checks against the actors' own summaries.
+fn check_run(run_dir: &Path, budget: u64, summaries: &[Value]) -> Value {
+    let status = read_json(&run_dir.join("status.json"));
+    let report = read_json(&run_dir.join("report.json"));
+    assert_eq!(status["phase"], "done", "{status}");
+    assert_eq!(u(&status, "episodes_kept"), budget, "{status}");
+    assert_eq!(u(&report, "episodes"), budget, "{report}");
+    // Exactly the kept steps are in D_A: discarded episodes never got there.
+    assert_eq!(u(&status, "agent_buffer"), budget * T, "{status}");
+    assert_eq!(u(&status, "updates"), budget * T, "one update per kept step: {status}");
+    assert_eq!(u(&status, "rejected"), 0, "{status}");
+    let actors = status["actors"].as_array().expect("actors");
+    let kept_sum: u64 = actors.iter().map(|a| u(a, "kept")).sum();
+    assert_eq!(kept_sum, budget, "{status}");
+    for s in summaries {
+        let id = u(s, "id");
+        let a = actors.iter().find(|a| u(a, "id") == id).unwrap_or_else(|| panic!("actor {id} not in status {status}"));
+        // Every shipped rollout arrived once: stored, or refused because the budget was full.
+        assert_eq!(u(s, "kept"), u(a, "kept") + u(a, "late"), "actor {id}: {s} vs {a}");
+        assert_eq!(u(s, "discarded"), u(a, "discarded"), "actor {id}: {s} vs {a}");
+        assert!(s["finished"].as_bool().unwrap_or(false), "actor {id} did not see the end: {s}");
+    }
+    assert!(u(&status, "policy_version") >= budget, "a new policy at least every kept episode: {status}");
+    let lines = std::fs::read_to_string(run_dir.join("metrics.jsonl")).expect("metrics");
+    assert_eq!(lines.lines().count() as u64, budget, "one metrics line per kept episode");
+    assert!(run_dir.join("policy.npz").exists());
+    status
+}
+
+fn run_actors(config: &str, budget: u64, extra: &[&str], transports: &[&str]) -> (Value, Vec<Value>) {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let run_dir = dir.path().join("run");
+    let mut o = quick(budget);
+    o.extend(extra.iter().map(|s| s.to_string()));
+    let (l, url) = learner(config, &run_dir, &refs(&o));
+    let actors: Vec<Proc> = transports.iter().enumerate().map(|(i, t)| actor(i as u32, &url, t)).collect();
+    let (ok, _) = l.finish(LIMIT);
+    assert!(ok, "learner failed");
+    let summaries: Vec<Value> = actors
+        .into_iter()
+        .map(|a| {
+            let (ok, out) = a.finish(Duration::from_secs(30));
+            assert!(ok, "actor failed");
+            summary(&out)
+        })
+        .collect();
+    for s in &summaries {
+        assert!(u(s, "versions_seen") >= 2, "the actor's policy never advanced: {s}");
+    }
+    let status = check_run(&run_dir, budget, &summaries);
+    (status, summaries)
+}
+
+#[test]
+fn pendulum_grpc_and_shm_actors() {
+    run_actors("deploy/configs/pendulum.toml", 12, &["service.listen=\"127.0.0.1:0\""], &["grpc", "shm"]);
+}
+
+#[test]
+fn pendulum_two_shm_actors() {
+    run_actors("deploy/configs/pendulum.toml", 12, &[], &["shm", "shm"]);
+}
+
+#[test]
+fn reacher_two_grpc_actors_with_early_termination() {
+    let (status, summaries) = run_actors("deploy/configs/reacher.toml", 12, &["preset=reference"], &["grpc", "grpc"]);
+    // The check ran at the actors: every discard is theirs and none reached D_A (checked above).
+    let discarded: u64 = summaries.iter().map(|s| u(s, "discarded")).sum();
+    assert_eq!(discarded, u(&status, "episodes_discarded"));
+}
+
+#[test]
+fn lockstep_actor_has_no_policy_lag() {
+    let (status, _) = run_actors("deploy/configs/pendulum.toml", 8, &["service.lockstep=true"], &["grpc"]);
+    assert_eq!(u(&status, "max_lag"), 0, "{status}");
+}
+
+#[test]
+fn killed_actor_rejoins_and_leaves_no_partial_data() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let run_dir = dir.path().join("run");
+    let budget = 16;
+    let (l, url) = learner("deploy/configs/pendulum.toml", &run_dir, &refs(&quick(budget)));
+    let shm = actor(1, &url, "shm");
+    let first = actor(0, &url, "grpc");
+    first.wait_for_line("registered", Duration::from_secs(120));
+    std::thread::sleep(Duration::from_secs(3));
+    first.kill();
+    std::thread::sleep(Duration::from_secs(1));
+    let second = actor(0, &url, "grpc");
+    let (ok, _) = l.finish(LIMIT);
+    assert!(ok, "learner failed");
+    let (ok, out) = second.finish(Duration::from_secs(30));
+    assert!(ok);
+    let restarted = summary(&out);
+    let (ok, out) = shm.finish(Duration::from_secs(30));
+    assert!(ok);
+    let shm = summary(&out);
+    // Actor 0's two lives together: what the killed one shipped was stored whole or not at all;
+    // the status holds whole episodes only (D_A = kept × T, checked in check_run).
+    let status = read_json(&run_dir.join("status.json"));
+    let a0 = status["actors"].as_array().expect("actors").iter().find(|a| u(a, "id") == 0).cloned().expect("actor 0");
+    assert!(u(&a0, "kept") + u(&a0, "late") >= u(&restarted, "kept"), "{a0} vs {restarted}");
+    check_run(&run_dir, budget, &[shm]);
+}
+
+#[test]
+fn actor_waits_for_a_learner_that_is_not_up_yet() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let run_dir = dir.path().join("run");
+    // A fixed port, since the actor must know it before the learner starts.
+    let port = 50_000 + (std::process::id() % 10_000) as u16;
+    let url = format!("http://127.0.0.1:{port}");
+    let early = actor(0, &url, "grpc");
+    std::thread::sleep(Duration::from_secs(2));
+    let mut o = quick(8);
+    o.push(format!("service.listen=\"127.0.0.1:{port}\""));
+    let root = awet_tests::repo_root();
+    let mut cmd = std::process::Command::new(awet_tests::procs::bin("learner"));
+    cmd.current_dir(&root).arg("--config").arg(root.join("deploy/configs/pendulum.toml")).arg("--run-dir").arg(&run_dir).args(["--set", "actors.local=0"]);
+    for s in &o {
+        cmd.arg("--set").arg(s);
+    }
+    let l = Proc::spawn("learner", cmd);
+    let (ok, _) = l.finish(LIMIT);
+    assert!(ok, "learner failed");
+    let (ok, out) = early.finish(Duration::from_secs(30));
+    assert!(ok, "the early actor failed");
+    check_run(&run_dir, 8, &[summary(&out)]);
+}
+
+/// Bad rollouts get a clear gRPC status, are counted, and leave D_A untouched; a real actor
+/// then finishes the run.
+#[test]
+fn bad_rollouts_are_rejected_and_the_run_goes_on() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let run_dir = dir.path().join("run");
+    let budget = 8;
+    let (l, url) = learner("deploy/configs/pendulum.toml", &run_dir, &refs(&quick(budget)));
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().expect("runtime");
+    let (obs_dim, act_dim) = (3usize, 1usize);
+    let good = |actor_id: u32, episode: u64| pb::Rollout {
+        actor_id,
+        episode,
+        episode_seed: 1,
+        policy_version: 0,
+        kept: true,
+        dtw: 1.0,
+        episode_return: -1.0,
+        observations: vec![0.1; T as usize * obs_dim],
+        actions: vec![0.0; T as usize * act_dim],
+        rewards: vec![-0.1; T as usize],
+        next_observations: vec![0.1; T as usize * obs_dim],
+        discarded_since_last: 0,
+    };
+    let mut bad: Vec<(&str, pb::Rollout, tonic::Code)> = Vec::new();
+    let mut r = good(7, 0);
+    r.observations.pop();
+    bad.push(("wrong dimensions", r, tonic::Code::InvalidArgument));
+    let mut r = good(7, 1);
+    r.rewards[3] = f32::NAN;
+    bad.push(("non-finite value", r, tonic::Code::InvalidArgument));
+    let mut r = good(7, 2);
+    r.rewards.truncate(10);
+    r.observations.truncate(10 * obs_dim);
+    r.next_observations.truncate(10 * obs_dim);
+    r.actions.truncate(10 * act_dim);
+    bad.push(("wrong length", r, tonic::Code::InvalidArgument));
+    let mut r = good(7, 3);
+    r.policy_version = 1_000_000;
+    bad.push(("future policy version", r, tonic::Code::InvalidArgument));
+    bad.push(("unknown actor", good(99, 0), tonic::Code::FailedPrecondition));
+    let mut r = good(7, 4);
+    r.observations = vec![0.0; 3_000_000];
+    bad.push(("absurd size", r, tonic::Code::InvalidArgument));
+    rt.block_on(async {
+        let mut client = loop {
+            if let Ok(c) = LearnerClient::connect(url.clone()).await {
+                break c.max_decoding_message_size(64 << 20).max_encoding_message_size(64 << 20);
+            }
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        };
+        loop {
+            match client.register(pb::RegisterRequest { actor_id: 7, transport: "grpc".into() }).await {
+                Ok(_) => break,
+                Err(s) if s.code() == tonic::Code::Unavailable => tokio::time::sleep(Duration::from_millis(200)).await,
+                Err(s) => panic!("register: {s}"),
+            }
+        }
+        for (what, rollout, code) in bad {
+            let msg = pb::ActorMessage { kind: Some(pb::actor_message::Kind::Rollout(rollout)) };
+            let result = client.submit_rollouts(tokio_stream::iter(vec![msg])).await;
+            let status = match result {
+                Ok(resp) => {
+                    let mut acks = resp.into_inner();
+                    match acks.message().await {
+                        Err(s) => s,
+                        Ok(a) => panic!("{what}: accepted ({a:?})"),
+                    }
+                }
+                Err(s) => s,
+            };
+            assert!(
+                status.code() == code || (what == "absurd size" && status.code() == tonic::Code::OutOfRange) || (what == "absurd size" && status.code() == tonic::Code::ResourceExhausted),
+                "{what}: got {:?} {}",
+                status.code(),
+                status.message()
+            );
+            assert!(!status.message().is_empty(), "{what}: the status says why");
+        }
+        let s = client.status(pb::StatusRequest {}).await.expect("status").into_inner();
+        assert_eq!(s.agent_buffer, 0, "D_A untouched");
+        assert_eq!(s.episodes_kept, 0);
+        assert!(s.rejected >= 5, "rejections counted: {}", s.rejected);
+    });
+    let a = actor(0, &url, "grpc");
+    let (ok, _) = l.finish(LIMIT);
+    assert!(ok, "learner failed after bad input");
+    let (ok, out) = a.finish(Duration::from_secs(30));
+    assert!(ok);
+    let status = read_json(&run_dir.join("status.json"));
+    assert_eq!(u(&status, "episodes_kept"), budget);
+    assert_eq!(u(&status, "agent_buffer"), budget * T);
+    let s = summary(&out);
+    assert!(u(&s, "kept") >= budget);
+}
