@@ -46,9 +46,9 @@ wait "$learner"
 
 echo
 echo "Expert and AWET policy, the paper's evaluation (100 test episodes, seed 0):"
-echo "policy  success  return"
+echo "policy       success  return"
 for p in expert "$run/policy.npz"; do
   "$bin/awet" eval --task "$task" --policy "$p" --episodes 100 --seed 0 --json \
-    | python3 -c 'import json,sys; r=json.load(sys.stdin); print(sys.argv[1], f"{100*r[\"success_rate\"]:.0f}%", f"{r[\"mean_return\"]:.2f}")' "$(basename "$p")"
+    | python3 -c 'import json,sys; r=json.load(sys.stdin); print("%-12s %6.0f%%  %.2f" % (sys.argv[1], 100*r["success_rate"], r["mean_return"]))' "$(basename "$p")"
 done
 echo "run directory: $run"

@@ -20,6 +20,7 @@ pub fn serve(
     port: u16,
     max_actors: usize,
     buffer: usize,
+    episode_steps: usize,
     weights: Receiver<Arc<pb::PolicyWeights>>,
     ready: Sender<Result<(), String>>,
 ) {
@@ -54,17 +55,26 @@ pub fn serve(
             }
         }
 
-        match weights.try_recv() {
-            Ok(w) => {
-                busy = true;
-                if let Err(e) = publish(&publisher, &w) {
-                    eprintln!("learner: shared-memory weights v{}: {e}", w.version);
-                }
-                // After the final weights the thread keeps reading (rollouts still queued are
-                // counted as late, and no actor stays blocked) until the process ends.
+        // Only the newest weights matter. After the final ones the thread keeps reading
+        // (rollouts still queued are counted as late, and no actor stays blocked) until the
+        // process ends.
+        let mut newest = None;
+        loop {
+            match weights.try_recv() {
+                Ok(w) => newest = Some(w),
+                Err(TryRecvError::Empty | TryRecvError::Disconnected) => break,
             }
-            Err(TryRecvError::Empty) => {}
-            Err(TryRecvError::Disconnected) => {}
+        }
+        if let Some(w) = newest {
+            busy = true;
+            if let Err(e) = publish(&publisher, &w) {
+                eprintln!("learner: shared-memory weights v{}: {e}", w.version);
+            }
+        }
+        // Read only when ingest has room: a full queue then holds the actors back.
+        if !shared.has_room(episode_steps) {
+            std::thread::sleep(Duration::from_millis(1));
+            continue;
         }
         match rollouts.receive() {
             Ok(Some(sample)) => {

@@ -86,9 +86,10 @@ fn service_name(name: &str) -> Result<ServiceName, String> {
 }
 
 /// The learner's end of the rollout service: created with room for `max_actors` publishers and
-/// a queue of `buffer` rollouts per actor; no safe overflow, so a full queue blocks publishers.
+/// a queue of `buffer` rollouts per actor (each publisher–subscriber connection has its own);
+/// no safe overflow, so a full queue blocks publishers.
 pub fn learner_rollouts(node: &Node<ipc::Service>, name: &str, max_actors: usize, buffer: usize) -> Result<RolloutSubscriber, String> {
-    let depth = max_actors * buffer;
+    let depth = buffer;
     let service = node
         .service_builder(&service_name(name)?)
         .publish_subscribe::<[f32]>()
@@ -138,6 +139,12 @@ pub fn actor_rollouts(node: &Node<ipc::Service>, name: &str, max_len: usize) -> 
         .initial_max_slice_len(max_len)
         .allocation_strategy(AllocationStrategy::PowerOfTwo)
         .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+        // Held back by the learner: sleep between retries instead of spinning on a core the
+        // learner needs.
+        .set_backpressure_handler(|info: &iceoryx2::port::BackpressureInfo| {
+            std::thread::sleep(std::time::Duration::from_micros(if info.retries < 10 { 50 } else { 1000 }));
+            iceoryx2::port::BackpressureAction::Retry
+        })
         .create()
         .map_err(|e| format!("rollout publisher {name}: {e:?}"))
 }
