@@ -41,12 +41,22 @@ impl ShmTransport {
         Ok(ShmTransport { _node: node, rollouts, weights, obs_dim: o, act_dim: a, done: false, buffer: Vec::new() })
     }
 
+    /// Sends one sample, and again until the learner's subscriber has it: a send that reached
+    /// no subscriber (the connection not made yet) is not a delivery.
     fn send(&mut self, header: RolloutHeader) -> Result<Flow, String> {
-        let sample = self.rollouts.loan_slice_uninit(self.buffer.len()).map_err(|e| format!("shared-memory loan: {e:?}"))?;
-        let mut sample = sample;
-        *sample.user_header_mut() = header;
-        sample.write_from_slice(&self.buffer).send().map_err(|e| format!("shared-memory send: {e:?}"))?;
-        Ok(if self.done { Flow::Done } else { Flow::Continue })
+        let start = std::time::Instant::now();
+        loop {
+            let mut sample = self.rollouts.loan_slice_uninit(self.buffer.len()).map_err(|e| format!("shared-memory loan: {e:?}"))?;
+            *sample.user_header_mut() = header;
+            let delivered = sample.write_from_slice(&self.buffer).send().map_err(|e| format!("shared-memory send: {e:?}"))?;
+            if delivered > 0 {
+                return Ok(if self.done { Flow::Done } else { Flow::Continue });
+            }
+            if start.elapsed() > std::time::Duration::from_secs(30) {
+                return Err("no learner subscribed to the shared-memory rollout service for 30 s".into());
+            }
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
     }
 }
 

@@ -249,18 +249,6 @@ impl Shared {
         Ok(())
     }
 
-    /// Whether a rollout of `steps` steps would be taken now without waiting (or refused at
-    /// once because the run is over): the shared-memory thread reads only then, so it can keep
-    /// publishing weights while the actors are held back.
-    pub fn has_room(&self, steps: usize) -> bool {
-        let st = self.lock();
-        if st.done {
-            return true;
-        }
-        let ahead = st.steps_kept as f64 - self.steps_trained(st.updates);
-        st.episodes_kept < self.cfg.online.episodes as u64 && (ahead + steps as f64 <= self.cfg.service.max_ahead_steps as f64 || st.steps_kept == 0)
-    }
-
     /// Checks a rollout and stores it in D_A, waiting first while the actors are too far ahead
     /// of the updates. A duplicate (an actor resending after a reconnect) is accepted and not
     /// stored again. Nothing is stored unless every check passes.
@@ -616,11 +604,10 @@ pub fn run(cfg: &Config, run_dir: &Path, log: &mut dyn FnMut(&str)) -> Result<Re
         let shared = shared.clone();
         let (max_actors, buffer) = (cfg.service.shm_max_actors, cfg.service.shm_buffer);
         let port = bound.port();
-        let episode_steps = cfg.online.episode_steps;
         let (ready_tx, ready_rx) = std::sync::mpsc::channel();
         std::thread::Builder::new()
             .name("shm".into())
-            .spawn(move || crate::shm::serve(&shared, port, max_actors, buffer, episode_steps, rx, ready_tx))
+            .spawn(move || crate::shm::serve(&shared, port, max_actors, buffer, rx, ready_tx))
             .map_err(|e| TrainError::Listen(bound.to_string(), e.to_string()))?;
         match ready_rx.recv() {
             Ok(Ok(())) => {}

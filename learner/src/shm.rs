@@ -3,7 +3,7 @@
 //! iceoryx2 ports stay on the thread that made them. While ingest holds a rollout back
 //! (backpressure), this thread stops reading, the queue fills, and the actors' publishers block.
 
-use std::sync::mpsc::{Receiver, Sender, TryRecvError};
+use std::sync::mpsc::{Receiver, Sender, TrySendError};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -20,7 +20,6 @@ pub fn serve(
     port: u16,
     max_actors: usize,
     buffer: usize,
-    episode_steps: usize,
     weights: Receiver<Arc<pb::PolicyWeights>>,
     ready: Sender<Result<(), String>>,
 ) {
@@ -44,63 +43,84 @@ pub fn serve(
             return;
         }
     };
-    let mut last_connect = std::time::Instant::now();
-    loop {
-        let mut busy = false;
-        // New subscribers get the newest weights (history) when connections update.
-        if last_connect.elapsed() > Duration::from_millis(10) {
-            last_connect = std::time::Instant::now();
-            if let Err(e) = publisher.update_connections() {
-                eprintln!("learner: shared-memory weights connections: {e:?}");
-            }
-        }
-
-        // Only the newest weights matter. After the final ones the thread keeps reading
-        // (rollouts still queued are counted as late, and no actor stays blocked) until the
-        // process ends.
-        let mut newest = None;
-        loop {
-            match weights.try_recv() {
-                Ok(w) => newest = Some(w),
-                Err(TryRecvError::Empty | TryRecvError::Disconnected) => break,
-            }
-        }
-        if let Some(w) = newest {
-            busy = true;
-            if let Err(e) = publish(&publisher, &w) {
-                eprintln!("learner: shared-memory weights v{}: {e}", w.version);
-            }
-        }
-        // Read only when ingest has room: a full queue then holds the actors back.
-        if !shared.has_room(episode_steps) {
-            std::thread::sleep(Duration::from_millis(1));
-            continue;
-        }
-        match rollouts.receive() {
-            Ok(Some(sample)) => {
-                busy = true;
-                let h = *sample.user_header();
-                let result = match h.kind {
-                    KIND_DISCARDED => shared.discarded(h.actor_id, h.discarded_since_last, false),
-                    KIND_LAST => shared.discarded(h.actor_id, h.discarded_since_last, true),
-                    KIND_ROLLOUT => match incoming(&h, sample.payload()) {
-                        Ok(r) => shared.ingest(r),
-                        Err(problem) => Err(shared.reject_malformed(h.actor_id, h.episode, problem)),
-                    },
-                    k => Err(shared.reject_malformed(h.actor_id, h.episode, format!("unknown sample kind {k}"))),
+    // Rollouts go through the same blocking ingest as gRPC's, on a helper thread, so this one
+    // keeps publishing weights while the actors are held back. The hand-over holds one message:
+    // while it is taken, this thread stops reading, the queue fills and the publishers block.
+    let (to_ingest, from_reader) = std::sync::mpsc::sync_channel::<Message>(0);
+    std::thread::scope(|scope| {
+        scope.spawn(move || {
+            for m in from_reader {
+                let result = match m {
+                    Message::Rollout(r) => shared.ingest(r),
+                    Message::Discarded { actor, count, last } => shared.discarded(actor, count, last),
+                    Message::Malformed { actor, episode, problem } => Err(shared.reject_malformed(actor, episode, problem)),
                 };
                 match result {
                     Ok(()) | Err(Reject::Done) => {}
                     Err(e) => eprintln!("learner: shared memory: rejected: {e}"),
                 }
             }
-            Ok(None) => {}
-            Err(e) => eprintln!("learner: shared-memory receive: {e:?}"),
+        });
+        let mut pending: Option<Message> = None;
+        let mut last_connect = std::time::Instant::now();
+        loop {
+            let mut busy = false;
+            // New subscribers get the newest weights (history) when connections update.
+            if last_connect.elapsed() > Duration::from_millis(10) {
+                last_connect = std::time::Instant::now();
+                if let Err(e) = publisher.update_connections() {
+                    eprintln!("learner: shared-memory weights connections: {e:?}");
+                }
+            }
+            // Only the newest weights matter. After the final ones the thread keeps reading
+            // (rollouts still queued are counted as late, and no actor stays blocked) until
+            // the process ends.
+            let mut newest = None;
+            while let Ok(w) = weights.try_recv() {
+                newest = Some(w);
+            }
+            if let Some(w) = newest {
+                busy = true;
+                if let Err(e) = publish(&publisher, &w) {
+                    eprintln!("learner: shared-memory weights v{}: {e}", w.version);
+                }
+            }
+            if pending.is_none() {
+                match rollouts.receive() {
+                    Ok(Some(sample)) => {
+                        let h = *sample.user_header();
+                        pending = Some(match h.kind {
+                            KIND_DISCARDED | KIND_LAST => Message::Discarded { actor: h.actor_id, count: h.discarded_since_last, last: h.kind == KIND_LAST },
+                            KIND_ROLLOUT => match incoming(&h, sample.payload()) {
+                                Ok(r) => Message::Rollout(r),
+                                Err(problem) => Message::Malformed { actor: h.actor_id, episode: h.episode, problem },
+                            },
+                            k => Message::Malformed { actor: h.actor_id, episode: h.episode, problem: format!("unknown sample kind {k}") },
+                        });
+                    }
+                    Ok(None) => {}
+                    Err(e) => eprintln!("learner: shared-memory receive: {e:?}"),
+                }
+            }
+            if let Some(m) = pending.take() {
+                match to_ingest.try_send(m) {
+                    Ok(()) => busy = true,
+                    Err(TrySendError::Full(m)) => pending = Some(m),
+                    Err(TrySendError::Disconnected(_)) => return,
+                }
+            }
+            if !busy {
+                std::thread::sleep(Duration::from_micros(500));
+            }
         }
-        if !busy {
-            std::thread::sleep(Duration::from_micros(500));
-        }
-    }
+    });
+}
+
+/// What the reader hands to the ingest thread, in arrival order.
+enum Message {
+    Rollout(Incoming),
+    Discarded { actor: u32, count: u64, last: bool },
+    Malformed { actor: u32, episode: u64, problem: String },
 }
 
 /// A rollout sample as an [`Incoming`], if its header and payload agree.
