@@ -12,6 +12,8 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
+use crate::grpc::{register, spawn_weights, GrpcTransport};
+use crate::shm::ShmTransport;
 use crate::transport::{Flow, Shipment, Transport, Weights};
 
 /// Discards are reported at least every this many.
@@ -29,6 +31,41 @@ pub struct Summary {
     pub last_version: Option<u64>,
     pub versions_seen: u64,
     pub finished: bool,
+}
+
+/// How rollouts and weights travel.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Kind {
+    /// gRPC, any host.
+    Grpc,
+    /// iceoryx2 shared memory, same host.
+    Shm,
+}
+
+impl Kind {
+    pub fn name(self) -> &'static str {
+        match self {
+            Kind::Grpc => "grpc",
+            Kind::Shm => "shm",
+        }
+    }
+}
+
+/// Registers with the learner at `learner` (retrying for `patience`), opens the transport and
+/// runs the actor's loop until the learner finishes.
+pub fn join(learner: &str, actor_id: u32, kind: Kind, max_episodes: Option<u64>, patience: Duration, log: &mut dyn FnMut(&str)) -> Result<Summary, String> {
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().map_err(|e| e.to_string())?;
+    let name = kind.name();
+    let (_, reply) = rt.block_on(register(learner, actor_id, name, patience))?;
+    log(&format!("registered with {learner} ({}, {name} transport, policy v{})", reply.task, reply.policy_version));
+    let mut transport: Box<dyn Transport> = match kind {
+        Kind::Grpc => {
+            let feed = spawn_weights(rt.handle(), learner.to_owned(), actor_id, reply.obs_dim as usize, reply.act_dim as usize, patience);
+            Box::new(GrpcTransport::new(rt.handle().clone(), learner, actor_id, feed, patience))
+        }
+        Kind::Shm => Box::new(ShmTransport::open(&reply)?),
+    };
+    run(actor_id, name, &reply, transport.as_mut(), max_episodes, log)
 }
 
 /// The rollout spec the learner's registration describes.

@@ -17,18 +17,14 @@ mod status;
 
 use std::process::ExitCode;
 
-use clap::Parser;
+use awet_common::cli::parse_args;
 
 use args::{Cli, Command, DemosCommand, EnvCommand, BenchCommand};
 
 fn main() -> ExitCode {
-    let cli = match Cli::try_parse() {
+    let cli: Cli = match parse_args() {
         Ok(cli) => cli,
-        Err(e) => {
-            let code = if e.use_stderr() { 64 } else { 0 };
-            let _ = e.print();
-            return ExitCode::from(code);
-        }
+        Err(code) => return code,
     };
     let result = match cli.command {
         Command::Env { command: EnvCommand::Replay(a) } => commands::replay(a),

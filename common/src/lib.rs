@@ -12,8 +12,10 @@
 //! - [`dtw`]: dynamic time warping, the similarity threshold and the half-episode check.
 //! - [`mlp`]: a trained policy as plain weights: forward pass and file.
 //! - [`rollout`]: one training episode with exploration noise and the half-episode ET check.
+//! - [`cli`]: command-line parsing with the project's exit codes.
 //! - [`npy`]: the minimal `.npy`/`.npz` codec behind [`demos`].
 
+pub mod cli;
 pub mod demos;
 pub mod dtw;
 pub mod eval;

@@ -6,6 +6,7 @@
 //! - [`buffer`]: the expert buffer D_E (with Monte-Carlo returns) and the agent ring buffer D_A.
 //! - [`agent`]: the TD3-based agent: offline stage and online update.
 //! - [`trainer`]: the single-process trainer (the paper's loop) and its run directory.
+//! - [`rundir`]: the run directory both learners write.
 //! - [`service`]: the distributed learner: gRPC service, ingest, pacing, weight broadcast.
 //! - [`shm`]: its iceoryx2 shared-memory transport.
 
@@ -14,6 +15,7 @@ pub mod awet;
 pub mod buffer;
 pub mod config;
 pub mod nets;
+pub mod rundir;
 pub mod service;
 pub mod shm;
 pub mod trainer;

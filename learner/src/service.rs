@@ -15,8 +15,6 @@
 //! kept episode, which is the paper's loop.
 
 use std::collections::{BTreeMap, HashSet, VecDeque};
-use std::fs::File;
-use std::io::{BufWriter, Write};
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::pin::Pin;
@@ -39,7 +37,8 @@ use tonic::{Request, Response, Status, Streaming};
 use crate::agent::{Agent, UpdateMetrics};
 use crate::buffer::{AgentBuffer, Batch};
 use crate::config::Config;
-use crate::trainer::{early_termination, offline_stage, EvalLine, Means, Offline, Phase, Report, Summary, TrainError};
+use crate::rundir::{io_error, RunDir};
+use crate::trainer::{early_termination, offline_stage, Means, Offline, Phase, Report, Summary, TrainError};
 
 /// Actor ids are below this (they index per-actor records and the seed stride).
 pub const MAX_ACTOR_ID: u32 = 1 << 16;
@@ -416,6 +415,20 @@ impl Shared {
         }
     }
 
+    /// Waits until at least `n` episodes are in D_A (or `timeout` passes); returns how many are.
+    pub fn wait_until_kept(&self, n: u64, timeout: Duration) -> u64 {
+        let deadline = Instant::now() + timeout;
+        let mut st = self.lock();
+        while st.episodes_kept < n {
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                break;
+            }
+            st = self.changed.wait_timeout(st, left).map(|(g, _)| g).unwrap_or_else(|p| p.into_inner().0);
+        }
+        st.episodes_kept
+    }
+
     /// Whether the run has finished.
     pub fn is_done(&self) -> bool {
         self.lock().done
@@ -516,30 +529,316 @@ impl Learner for LearnerService {
 /// Runs the learner as a service: offline stage, serve, train until the budget is kept, write
 /// the run directory, tell the actors to stop.
 pub fn run(cfg: &Config, run_dir: &Path, log: &mut dyn FnMut(&str)) -> Result<Report, TrainError> {
-    let io = |source| TrainError::RunDir { path: run_dir.to_owned(), source };
     let start = Instant::now();
-    std::fs::create_dir_all(run_dir).map_err(io)?;
-    std::fs::write(run_dir.join("config.toml"), toml::to_string_pretty(cfg).unwrap_or_default()).map_err(io)?;
-    let addr: SocketAddr = cfg.service.listen.parse().map_err(|_| TrainError::Listen(cfg.service.listen.clone(), "not an address".into()))?;
-
+    let mut out = RunDir::create(cfg, run_dir, start)?;
     let env = AnyEnv::new(cfg.task)?;
     let (obs_dim, act_dim) = (env.spec().obs_dim, env.spec().act_dim());
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let mut agent = Agent::new(cfg, obs_dim, act_dim);
     let sizes = agent.batch_sizes();
+    let mut service = Service::start(cfg, obs_dim, act_dim, start)?;
+    let (shared, bound) = (service.shared.clone(), service.bound);
+    log(&format!("serving on {bound} (gRPC{})", if cfg.service.shm { " and shared memory" } else { "" }));
 
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .map_err(|e| TrainError::Listen(cfg.service.listen.clone(), e.to_string()))?;
-    let listener = runtime
-        .block_on(tokio::net::TcpListener::bind(addr))
-        .map_err(|e| TrainError::Listen(cfg.service.listen.clone(), e.to_string()))?;
-    let bound = listener.local_addr().map_err(|e| TrainError::Listen(cfg.service.listen.clone(), e.to_string()))?;
+    // The offline stage, with status served (its phases show); registration opens after it.
+    let Offline { expert, threshold, seconds: offline_seconds } = offline_stage(cfg, &mut agent, &mut rng, log, &mut |p| shared.lock().phase = p)?;
+    let mut reply = register_reply(cfg, obs_dim, act_dim, bound.port());
+    if let Some(et) = early_termination(cfg, expert.as_ref(), threshold, obs_dim) {
+        reply.early_termination = true;
+        reply.s_th = et.s_th;
+        reply.expert_prefixes = et.prefixes.iter().map(|p| pb::ExpertPrefix { observations: p.iter().map(|&v| v as f32).collect() }).collect();
+    }
+    {
+        let mut st = shared.lock();
+        st.phase = Phase::Online;
+        st.expert_len = expert.as_ref().map_or(0, |e| e.len());
+    }
+    service.open(&agent.policy(), reply);
+    let broadcast = &mut service.broadcast;
 
-    let (weights_tx, _) = watch::channel(Arc::new(pb::PolicyWeights::default()));
-    let mut reply = pb::RegisterReply {
+    // The trainer loop.
+    let mut eval_env = AnyEnv::new(cfg.task)?;
+    let (mut batch_a, mut batch_e) = (Batch::default(), Batch::default());
+    let t = cfg.online.episode_steps as u64;
+    let budget = cfg.online.episodes as u64;
+    let mut next_eval = cfg.eval.every as u64;
+    let mut sum = Summary::default();
+    let mut line_episode: Option<IngestLine> = None;
+    loop {
+        match shared.wait_for_work(broadcast.since > 0, log) {
+            Work::Update => {}
+            Work::Publish => {
+                broadcast.next(&shared, &agent.policy(), agent.updates());
+                continue;
+            }
+            Work::Stop => {
+                if broadcast.since > 0 {
+                    broadcast.next(&shared, &agent.policy(), agent.updates());
+                }
+                break;
+            }
+        }
+        shared.lock().d_a.sample_into(&mut rng, sizes.agent, &mut batch_a);
+        if let Some(e) = &expert {
+            e.sample_into(&mut rng, sizes.expert, &mut batch_e);
+        }
+        let m = agent.update(&batch_a, &batch_e);
+        sum.add(&m);
+        broadcast.since += 1;
+        let updates = agent.updates();
+        // Lockstep publishes only when caught up: the actor's next episode uses all updates.
+        if !cfg.service.lockstep && broadcast.since >= cfg.service.weights_every {
+            broadcast.next(&shared, &agent.policy(), updates);
+        }
+        shared.record_update(updates, m, &mut line_episode);
+        // The episode whose updates are now complete is logged.
+        if let Some(ep) = line_episode.take_if(|ep| updates >= shared.update_target(ep.kept_index * t)) {
+            let kept_index = ep.kept_index;
+            out.metric(&metrics_line(&std::mem::take(&mut sum), ep, updates, out.elapsed()))?;
+            if kept_index >= next_eval && kept_index < budget {
+                next_eval += cfg.eval.every as u64;
+                let report = evaluate(&mut eval_env, &mut agent.policy(), cfg.eval.episodes, cfg.seed);
+                shared.lock().last_eval = Some((report.success_rate, kept_index));
+                out.eval(kept_index as usize, updates, &report)?;
+                let st = shared.status();
+                log(&format!(
+                    "episode {kept_index}/{budget} ({} discarded by actors): eval success {:.0}%, return {:.2}; {} updates, policy v{}, max lag {}; {:.0} s",
+                    st.episodes_discarded,
+                    100.0 * report.success_rate,
+                    report.mean_return,
+                    updates,
+                    st.policy_version,
+                    st.max_lag,
+                    out.elapsed()
+                ));
+            }
+        }
+    }
+    // Episodes whose updates finished with the last one.
+    if let Some(ep) = line_episode.take() {
+        out.metric(&metrics_line(&sum, ep, agent.updates(), out.elapsed()))?;
+    }
+    for ep in std::mem::take(&mut shared.lock().pending) {
+        out.metric(&metrics_line(&Summary::default(), ep, agent.updates(), out.elapsed()))?;
+    }
+
+    let mut policy = agent.policy();
+    out.save_policy(&policy)?;
+    let fin = evaluate(&mut eval_env, &mut policy, cfg.eval.episodes, cfg.seed);
+    let (kept, discarded) = {
+        let mut st = shared.lock();
+        st.last_eval = Some((fin.success_rate, st.episodes_kept));
+        st.phase = Phase::Done;
+        st.done = true;
+        (st.episodes_kept, st.episodes_discarded)
+    };
+    shared.changed.notify_all();
+    out.eval(kept as usize, agent.updates(), &fin)?;
+    broadcast.send(&shared, &policy, broadcast.version + 1, agent.updates(), true);
+    shared.wait_for_goodbyes();
+    let report = out.finish(Report {
+        episodes: kept as usize,
+        discarded: discarded as usize,
+        updates: agent.updates(),
+        s_th: threshold,
+        offline_seconds,
+        ..Report::from_eval(cfg, &fin)
+    })?;
+    std::fs::write(run_dir.join("status.json"), awet_proto::status_json(&shared.status())).map_err(io_error(run_dir))?;
+    log(&format!(
+        "done: {kept} episodes kept, {discarded} discarded by actors; success {:.0}%, return {:.2}; {:.0} s; run directory {}",
+        100.0 * report.success_rate,
+        report.mean_return,
+        report.wall_seconds,
+        run_dir.display()
+    ));
+    service.stop();
+    Ok(report)
+}
+
+/// A serving learner without its trainer: the shared state, the gRPC server (with health and
+/// reflection) and the shared-memory thread. Registration opens with [`Service::open`].
+pub struct Service {
+    pub shared: Arc<Shared>,
+    /// The address the gRPC server listens on.
+    pub bound: SocketAddr,
+    broadcast: Broadcast,
+    server: Server,
+    runtime: tokio::runtime::Runtime,
+}
+
+impl std::fmt::Debug for Service {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Service").field("bound", &self.bound).finish_non_exhaustive()
+    }
+}
+
+impl Service {
+    /// Binds `service.listen` and starts serving status; actors that register are told to
+    /// retry until [`Service::open`].
+    pub fn start(cfg: &Config, obs_dim: usize, act_dim: usize, start: Instant) -> Result<Service, TrainError> {
+        let listen_error = |e: String| TrainError::Listen(cfg.service.listen.clone(), e);
+        let addr: SocketAddr = cfg.service.listen.parse().map_err(|_| listen_error("not an address".into()))?;
+        let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().map_err(|e| listen_error(e.to_string()))?;
+        let listener = runtime.block_on(tokio::net::TcpListener::bind(addr)).map_err(|e| listen_error(e.to_string()))?;
+        let bound = listener.local_addr().map_err(|e| listen_error(e.to_string()))?;
+        let shared = Arc::new(Shared::new(cfg, obs_dim, act_dim, start));
+        let broadcast = Broadcast { version: 0, since: 0, shm: spawn_shm(cfg, &shared, bound)? };
+        let server = Server::spawn(&runtime, cfg, &shared, listener, bound)?;
+        Ok(Service { shared, bound, broadcast, server, runtime })
+    }
+
+    /// Publishes the first policy (version 0) and opens registration with `reply`.
+    pub fn open(&mut self, policy: &MlpPolicy, reply: pb::RegisterReply) {
+        self.broadcast.send(&self.shared, policy, 0, 0, false);
+        *self.shared.register.lock().unwrap_or_else(|p| p.into_inner()) = Some(reply);
+    }
+
+    /// Stops serving (after a moment for actors to read the final weights and acks).
+    pub fn stop(self) {
+        self.server.stop(self.runtime);
+    }
+}
+
+/// What the trainer thread does next.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Work {
+    /// One more update is due.
+    Update,
+    /// Caught up with the data: publish the updates made since the last version.
+    Publish,
+    /// The budget is kept (or the discard cap reached).
+    Stop,
+}
+
+impl Shared {
+    fn new(cfg: &Config, obs_dim: usize, act_dim: usize, start: Instant) -> Shared {
+        let (weights, _) = watch::channel(Arc::new(pb::PolicyWeights::default()));
+        Shared {
+            cfg: cfg.clone(),
+            obs_dim,
+            act_dim,
+            register: Mutex::new(None),
+            state: Mutex::new(State {
+                phase: Phase::PretrainCritic,
+                d_a: AgentBuffer::new(obs_dim, act_dim, cfg.online.buffer_size),
+                expert_len: 0,
+                episodes_kept: 0,
+                episodes_discarded: 0,
+                steps_kept: 0,
+                updates: 0,
+                version: 0,
+                actors: BTreeMap::new(),
+                rejected: 0,
+                max_lag: 0,
+                last_eval: None,
+                last: UpdateMetrics::default(),
+                pending: VecDeque::new(),
+                rate: VecDeque::new(),
+                done: false,
+            }),
+            changed: Condvar::new(),
+            weights,
+            start,
+        }
+    }
+
+    /// Waits until an update is due (the trainer never runs ahead of its data), the trainer has
+    /// caught up with updates not yet published (`unpublished`), or the run is over.
+    fn wait_for_work(&self, unpublished: bool, log: &mut dyn FnMut(&str)) -> Work {
+        let budget = self.cfg.online.episodes as u64;
+        let mut st = self.lock();
+        loop {
+            if st.updates < self.update_target(st.steps_kept) {
+                return Work::Update;
+            }
+            if st.episodes_kept >= budget {
+                return Work::Stop;
+            }
+            // The single-process trainer's cap: 20 attempts per budgeted episode.
+            if st.episodes_discarded >= 20 * budget {
+                log(&format!("stopping: the actors discarded {} episodes by ET (20 per budgeted episode)", st.episodes_discarded));
+                return Work::Stop;
+            }
+            // Caught up: publish (so actors, the lockstep one in particular, get the newest),
+            // then wait for data.
+            if unpublished {
+                return Work::Publish;
+            }
+            st = self.changed.wait_timeout(st, Duration::from_millis(100)).map(|(g, _)| g).unwrap_or_else(|p| p.into_inner().0);
+        }
+    }
+
+    /// Records a finished update (status, rate), takes the next ingested episode to log when
+    /// none is waiting in `line_episode`, and wakes ingest.
+    fn record_update(&self, updates: u64, m: UpdateMetrics, line_episode: &mut Option<IngestLine>) {
+        {
+            let mut st = self.lock();
+            st.updates = updates;
+            st.last = m;
+            let now = Instant::now();
+            st.rate.push_back((now, updates));
+            while st.rate.front().is_some_and(|f| now.duration_since(f.0) > Duration::from_secs(10)) {
+                st.rate.pop_front();
+            }
+            if line_episode.is_none() {
+                *line_episode = st.pending.pop_front();
+            }
+        }
+        self.changed.notify_all();
+    }
+
+    /// The final counts: waits (up to 15 s) for every actor heard from in the last 30 s to say
+    /// goodbye, so rollouts still in flight are counted (as late).
+    fn wait_for_goodbyes(&self) {
+        let wait = Instant::now();
+        while wait.elapsed() < Duration::from_secs(15) {
+            let st = self.lock();
+            if st.actors.values().all(|a| a.stopped || a.last_seen.elapsed() > Duration::from_secs(30)) {
+                break;
+            }
+            drop(st);
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+/// Sends policy versions to both transports.
+struct Broadcast {
+    /// The newest version sent.
+    version: u64,
+    /// Updates since it.
+    since: usize,
+    /// The shared-memory thread's inbox, when shm is on.
+    shm: Option<std::sync::mpsc::Sender<Arc<pb::PolicyWeights>>>,
+}
+
+impl Broadcast {
+    fn send(&self, shared: &Shared, policy: &MlpPolicy, version: u64, updates: u64, done: bool) {
+        let w = Arc::new(weights_message(policy, version, updates, done));
+        shared.weights.send_replace(w.clone());
+        if let Some(tx) = &self.shm {
+            let _ = tx.send(w);
+        }
+    }
+
+    /// Publishes the next version.
+    fn next(&mut self, shared: &Shared, policy: &MlpPolicy, updates: u64) {
+        self.version += 1;
+        self.since = 0;
+        shared.lock().version = self.version;
+        self.send(shared, policy, self.version, updates, false);
+    }
+}
+
+/// What registration tells every actor, before the offline stage fills in the ET check.
+pub fn register_reply(cfg: &Config, obs_dim: usize, act_dim: usize, port: u16) -> pb::RegisterReply {
+    let (shm_rollouts, shm_weights) = if cfg.service.shm {
+        (awet_proto::shm::rollout_service(port), awet_proto::shm::weights_service(port))
+    } else {
+        (String::new(), String::new())
+    };
+    pb::RegisterReply {
         task: cfg.task.to_string(),
         episode_steps: cfg.online.episode_steps as u32,
         obs_dim: obs_dim as u32,
@@ -553,290 +852,72 @@ pub fn run(cfg: &Config, run_dir: &Path, log: &mut dyn FnMut(&str)) -> Result<Re
         seed_stride: MAX_ACTOR_ID as u64,
         policy_version: 0,
         lockstep: cfg.service.lockstep,
-        shm_rollouts: String::new(),
-        shm_weights: String::new(),
+        shm_rollouts,
+        shm_weights,
         next_episode: 0,
-    };
-    if cfg.service.shm {
-        reply.shm_rollouts = awet_proto::shm::rollout_service(bound.port());
-        reply.shm_weights = awet_proto::shm::weights_service(bound.port());
     }
-    let shared = Arc::new(Shared {
-        cfg: cfg.clone(),
-        obs_dim,
-        act_dim,
-        register: Mutex::new(None),
-        state: Mutex::new(State {
-            phase: Phase::PretrainCritic,
-            d_a: AgentBuffer::new(obs_dim, act_dim, cfg.online.buffer_size),
-            expert_len: 0,
-            episodes_kept: 0,
-            episodes_discarded: 0,
-            steps_kept: 0,
-            updates: 0,
-            version: 0,
-            actors: BTreeMap::new(),
-            rejected: 0,
-            max_lag: 0,
-            last_eval: None,
-            last: UpdateMetrics::default(),
-            pending: VecDeque::new(),
-            rate: VecDeque::new(),
-            done: false,
-        }),
-        changed: Condvar::new(),
-        weights: weights_tx,
-        start,
-    });
+}
 
-    let publish = |shared: &Shared, policy: &MlpPolicy, version: u64, updates: u64, done: bool, shm: &Option<std::sync::mpsc::Sender<Arc<pb::PolicyWeights>>>| {
-        let w = Arc::new(weights_message(policy, version, updates, done));
-        shared.weights.send_replace(w.clone());
-        if let Some(tx) = shm {
-            let _ = tx.send(w);
-        }
-    };
-
-    // The shared-memory transport on its own thread (iceoryx2 ports stay on the thread that
-    // made them).
-    let shm_tx = if cfg.service.shm {
-        let (tx, rx) = std::sync::mpsc::channel();
-        let shared = shared.clone();
-        let (max_actors, buffer) = (cfg.service.shm_max_actors, cfg.service.shm_buffer);
-        let port = bound.port();
-        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
-        std::thread::Builder::new()
-            .name("shm".into())
-            .spawn(move || crate::shm::serve(&shared, port, max_actors, buffer, rx, ready_tx))
-            .map_err(|e| TrainError::Listen(bound.to_string(), e.to_string()))?;
-        match ready_rx.recv() {
-            Ok(Ok(())) => {}
-            Ok(Err(e)) => return Err(TrainError::Listen(format!("shared memory {}", awet_proto::shm::rollout_service(port)), e)),
-            Err(_) => return Err(TrainError::Listen(bound.to_string(), "the shared-memory thread stopped".into())),
-        }
-        Some(tx)
-    } else {
-        None
-    };
-
-    let (health, health_service) = tonic_health::server::health_reporter();
-    let reflection = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(awet_proto::FILE_DESCRIPTOR_SET)
-        .build_v1()
+/// Starts the shared-memory transport on its own thread (iceoryx2 ports stay on the thread that
+/// made them), when shm is on; returns the inbox for the weights it publishes.
+fn spawn_shm(cfg: &Config, shared: &Arc<Shared>, bound: SocketAddr) -> Result<Option<std::sync::mpsc::Sender<Arc<pb::PolicyWeights>>>, TrainError> {
+    if !cfg.service.shm {
+        return Ok(None);
+    }
+    let (tx, rx) = std::sync::mpsc::channel();
+    let shared = shared.clone();
+    let (max_actors, buffer) = (cfg.service.shm_max_actors, cfg.service.shm_buffer);
+    let port = bound.port();
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    std::thread::Builder::new()
+        .name("shm".into())
+        .spawn(move || crate::shm::serve(&shared, port, max_actors, buffer, rx, ready_tx))
         .map_err(|e| TrainError::Listen(bound.to_string(), e.to_string()))?;
-    let limit = cfg.service.max_message_mib * 1024 * 1024;
-    let service = LearnerServer::new(LearnerService { shared: shared.clone() }).max_decoding_message_size(limit).max_encoding_message_size(limit);
-    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let server = runtime.spawn(async move {
-        health.set_serving::<LearnerServer<LearnerService>>().await;
-        tonic::transport::Server::builder()
-            .add_service(health_service)
-            .add_service(reflection)
-            .add_service(service)
-            .serve_with_incoming_shutdown(tokio_stream::wrappers::TcpListenerStream::new(listener), async {
-                let _ = stop_rx.await;
-            })
-            .await
-    });
-    log(&format!("serving on {bound} (gRPC{})", if cfg.service.shm { " and shared memory" } else { "" }));
-    // The offline stage, with status served (its phases show); registration opens after it.
-    let Offline { expert, threshold, seconds: offline_seconds } = offline_stage(cfg, &mut agent, &mut rng, log, &mut |p| shared.lock().phase = p)?;
-    if let Some(et) = early_termination(cfg, expert.as_ref(), threshold, obs_dim) {
-        reply.early_termination = true;
-        reply.s_th = et.s_th;
-        reply.expert_prefixes = et.prefixes.iter().map(|p| pb::ExpertPrefix { observations: p.iter().map(|&v| v as f32).collect() }).collect();
+    match ready_rx.recv() {
+        Ok(Ok(())) => Ok(Some(tx)),
+        Ok(Err(e)) => Err(TrainError::Listen(format!("shared memory {}", awet_proto::shm::rollout_service(port)), e)),
+        Err(_) => Err(TrainError::Listen(bound.to_string(), "the shared-memory thread stopped".into())),
     }
-    {
-        let mut st = shared.lock();
-        st.phase = Phase::Online;
-        st.expert_len = expert.as_ref().map_or(0, |e| e.len());
-    }
-    publish(&shared, &agent.policy(), 0, 0, false, &shm_tx);
-    *shared.register.lock().unwrap_or_else(|p| p.into_inner()) = Some(reply);
+}
 
+/// The gRPC server (the learner, health and reflection), running on the tokio runtime.
+struct Server {
+    task: tokio::task::JoinHandle<Result<(), tonic::transport::Error>>,
+    stop: tokio::sync::oneshot::Sender<()>,
+}
 
-    // The trainer loop.
-    let mut metrics = BufWriter::new(File::create(run_dir.join("metrics.jsonl")).map_err(io)?);
-    let mut evals = BufWriter::new(File::create(run_dir.join("eval.jsonl")).map_err(io)?);
-    let mut eval_env = AnyEnv::new(cfg.task)?;
-    let (mut batch_a, mut batch_e) = (Batch::default(), Batch::default());
-    let t = cfg.online.episode_steps as u64;
-    let budget = cfg.online.episodes as u64;
-    let mut version = 0u64;
-    let mut since_publish = 0usize;
-    let mut next_eval = cfg.eval.every as u64;
-    let mut sum = Summary::default();
-    let mut line_episode: Option<IngestLine> = None;
-    let mut first_at_95 = None;
-    loop {
-        let (stop, caught_up) = {
-            let mut st = shared.lock();
-            loop {
-                let target = shared.update_target(st.steps_kept);
-                if st.updates < target {
-                    break (false, false);
-                }
-                if st.episodes_kept >= budget {
-                    break (true, true);
-                }
-                // The single-process trainer's cap: 20 attempts per budgeted episode.
-                if st.episodes_discarded >= 20 * budget {
-                    log(&format!("stopping: the actors discarded {} episodes by ET (20 per budgeted episode)", st.episodes_discarded));
-                    break (true, true);
-                }
-                // Caught up: publish (so actors, the lockstep one in particular, get the newest),
-                // then wait for data.
-                if since_publish > 0 {
-                    break (false, true);
-                }
-                st = shared.changed.wait_timeout(st, Duration::from_millis(100)).map(|(g, _)| g).unwrap_or_else(|p| p.into_inner().0);
-            }
-        };
-        if caught_up && since_publish > 0 {
-            version += 1;
-            since_publish = 0;
-            shared.lock().version = version;
-            let updates = agent.updates();
-            publish(&shared, &agent.policy(), version, updates, false, &shm_tx);
-        }
-        if stop {
-            break;
-        }
-        if caught_up {
-            continue;
-        }
-        {
-            let st = shared.lock();
-            st.d_a.sample_into(&mut rng, sizes.agent, &mut batch_a);
-        }
-        if let Some(e) = &expert {
-            e.sample_into(&mut rng, sizes.expert, &mut batch_e);
-        }
-        let m = agent.update(&batch_a, &batch_e);
-        sum.add(&m);
-        since_publish += 1;
-        let updates = agent.updates();
-        // Lockstep publishes only when caught up: the actor's next episode uses all updates.
-        if !cfg.service.lockstep && since_publish >= cfg.service.weights_every {
-            version += 1;
-            since_publish = 0;
-            shared.lock().version = version;
-            publish(&shared, &agent.policy(), version, updates, false, &shm_tx);
-        }
-        {
-            let mut st = shared.lock();
-            st.updates = updates;
-            st.last = m;
-            let now = Instant::now();
-            st.rate.push_back((now, updates));
-            while st.rate.front().is_some_and(|f| now.duration_since(f.0) > Duration::from_secs(10)) {
-                st.rate.pop_front();
-            }
-            // The episode whose updates are now complete is logged.
-            if line_episode.is_none() {
-                line_episode = st.pending.pop_front();
-            }
-        }
-        shared.changed.notify_all();
-        if let Some(ep) = &line_episode
-            && updates >= shared.update_target(ep.kept_index * t)
-            && let Some(ep) = line_episode.take()
-        {
-            let kept_index = ep.kept_index;
-            let line = metrics_line(&sum, ep, updates, start.elapsed().as_secs_f64());
-            sum = Summary::default();
-            writeln!(metrics, "{}", serde_json::to_string(&line).unwrap_or_default()).map_err(io)?;
-            if kept_index >= next_eval && kept_index < budget {
-                next_eval += cfg.eval.every as u64;
-                let report = evaluate(&mut eval_env, &mut agent.policy(), cfg.eval.episodes, cfg.seed);
-                if first_at_95.is_none() && report.success_rate >= 0.95 {
-                    first_at_95 = Some(kept_index as usize);
-                }
-                shared.lock().last_eval = Some((report.success_rate, kept_index));
-                let l = EvalLine { episodes_kept: kept_index as usize, updates, wall_seconds: start.elapsed().as_secs_f64(), report: &report };
-                writeln!(evals, "{}", serde_json::to_string(&l).unwrap_or_default()).map_err(io)?;
-                evals.flush().map_err(io)?;
-                metrics.flush().map_err(io)?;
-                let st = shared.status();
-                log(&format!(
-                    "episode {kept_index}/{budget} ({} discarded by actors): eval success {:.0}%, return {:.2}; {} updates, policy v{}, max lag {}; {:.0} s",
-                    st.episodes_discarded,
-                    100.0 * report.success_rate,
-                    report.mean_return,
-                    updates,
-                    st.policy_version,
-                    st.max_lag,
-                    start.elapsed().as_secs_f64()
-                ));
-            }
-        }
+impl Server {
+    fn spawn(runtime: &tokio::runtime::Runtime, cfg: &Config, shared: &Arc<Shared>, listener: tokio::net::TcpListener, bound: SocketAddr) -> Result<Server, TrainError> {
+        let (health, health_service) = tonic_health::server::health_reporter();
+        let reflection = tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(awet_proto::FILE_DESCRIPTOR_SET)
+            .build_v1()
+            .map_err(|e| TrainError::Listen(bound.to_string(), e.to_string()))?;
+        let limit = cfg.service.max_message_mib * 1024 * 1024;
+        let service = LearnerServer::new(LearnerService { shared: shared.clone() }).max_decoding_message_size(limit).max_encoding_message_size(limit);
+        let (stop, stop_rx) = tokio::sync::oneshot::channel::<()>();
+        let task = runtime.spawn(async move {
+            health.set_serving::<LearnerServer<LearnerService>>().await;
+            tonic::transport::Server::builder()
+                .add_service(health_service)
+                .add_service(reflection)
+                .add_service(service)
+                .serve_with_incoming_shutdown(tokio_stream::wrappers::TcpListenerStream::new(listener), async {
+                    let _ = stop_rx.await;
+                })
+                .await
+        });
+        Ok(Server { task, stop })
     }
-    // Episodes whose updates finished with the last one.
-    if let Some(ep) = line_episode.take() {
-        let line = metrics_line(&sum, ep, agent.updates(), start.elapsed().as_secs_f64());
-        writeln!(metrics, "{}", serde_json::to_string(&line).unwrap_or_default()).map_err(io)?;
-    }
-    for ep in std::mem::take(&mut shared.lock().pending) {
-        let line = metrics_line(&Summary::default(), ep, agent.updates(), start.elapsed().as_secs_f64());
-        writeln!(metrics, "{}", serde_json::to_string(&line).unwrap_or_default()).map_err(io)?;
-    }
-    metrics.flush().map_err(io)?;
 
-    let mut policy = agent.policy();
-    policy.save(&run_dir.join("policy.npz")).map_err(io)?;
-    let fin = evaluate(&mut eval_env, &mut policy, cfg.eval.episodes, cfg.seed);
-    let (kept, discarded) = {
-        let mut st = shared.lock();
-        st.last_eval = Some((fin.success_rate, st.episodes_kept));
-        st.phase = Phase::Done;
-        st.done = true;
-        (st.episodes_kept, st.episodes_discarded)
-    };
-    shared.changed.notify_all();
-    if first_at_95.is_none() && fin.success_rate >= 0.95 {
-        first_at_95 = Some(kept as usize);
+    /// Gives actors a moment to read the final weights and acks, then stops serving.
+    fn stop(self, runtime: tokio::runtime::Runtime) {
+        std::thread::sleep(Duration::from_millis(500));
+        let _ = self.stop.send(());
+        // Graceful shutdown waits for open connections; a client that keeps one open gets 2 s.
+        let _ = runtime.block_on(async { tokio::time::timeout(Duration::from_secs(2), self.task).await });
+        runtime.shutdown_timeout(Duration::from_secs(1));
     }
-    let l = EvalLine { episodes_kept: kept as usize, updates: agent.updates(), wall_seconds: start.elapsed().as_secs_f64(), report: &fin };
-    writeln!(evals, "{}", serde_json::to_string(&l).unwrap_or_default()).map_err(io)?;
-    evals.flush().map_err(io)?;
-    publish(&shared, &policy, version + 1, agent.updates(), true, &shm_tx);
-    // The final counts: wait (up to 15 s) for every actor heard from in the last 30 s to say
-    // goodbye, so rollouts still in flight are counted (as late).
-    let wait = Instant::now();
-    while wait.elapsed() < Duration::from_secs(15) {
-        let st = shared.lock();
-        if st.actors.values().all(|a| a.stopped || a.last_seen.elapsed() > Duration::from_secs(30)) {
-            break;
-        }
-        drop(st);
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let report = Report {
-        episodes: kept as usize,
-        discarded: discarded as usize,
-        updates: agent.updates(),
-        s_th: threshold,
-        offline_seconds,
-        wall_seconds: start.elapsed().as_secs_f64(),
-        first_episode_at_95: first_at_95,
-        ..Report::from_eval(cfg, &fin)
-    };
-    std::fs::write(run_dir.join("report.json"), serde_json::to_string_pretty(&report).unwrap_or_default()).map_err(io)?;
-    std::fs::write(run_dir.join("status.json"), awet_proto::status_json(&shared.status())).map_err(io)?;
-    log(&format!(
-        "done: {kept} episodes kept, {discarded} discarded by actors; success {:.0}%, return {:.2}; {:.0} s; run directory {}",
-        100.0 * report.success_rate,
-        report.mean_return,
-        report.wall_seconds,
-        run_dir.display()
-    ));
-    // Give actors a moment to read the final weights and acks, then stop serving.
-    std::thread::sleep(Duration::from_millis(500));
-    let _ = stop_tx.send(());
-    // Graceful shutdown waits for open connections; a client that keeps one open gets 2 s.
-    let _ = runtime.block_on(async { tokio::time::timeout(Duration::from_secs(2), server).await });
-    runtime.shutdown_timeout(Duration::from_secs(1));
-    Ok(report)
 }
 
 /// The default run directory of a config.

@@ -14,8 +14,6 @@
 //! episode), `eval.jsonl` (one line per evaluation), `policy.npz` (the final policy, readable by
 //! `awet eval --policy`) and `report.json`.
 
-use std::fs::File;
-use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -33,6 +31,7 @@ use serde::Serialize;
 use crate::agent::{Agent, UpdateMetrics};
 use crate::buffer::{AgentBuffer, Batch, ExpertBuffer};
 use crate::config::Config;
+use crate::rundir::RunDir;
 
 /// The run's summary, written as `report.json`.
 #[derive(Debug, Clone, Serialize)]
@@ -94,22 +93,9 @@ struct EpisodeLine {
     dtw: Option<f64>,
     steps: usize,
     updates: u64,
-    a_a: Option<f64>,
-    a_a_out_of_range: usize,
-    critic_loss: Option<[f64; 2]>,
-    actor_loss: Option<f64>,
-    q_agent: Option<f64>,
-    q_expert: Option<f64>,
-    wall_seconds: f64,
-}
-
-#[derive(Debug, Serialize)]
-pub(crate) struct EvalLine<'a> {
-    pub episodes_kept: usize,
-    pub updates: u64,
-    pub wall_seconds: f64,
     #[serde(flatten)]
-    pub report: &'a EvalReport,
+    means: Means,
+    wall_seconds: f64,
 }
 
 /// Why a run could not go on.
@@ -224,14 +210,7 @@ pub fn early_termination(cfg: &Config, expert: Option<&ExpertBuffer>, s_th: Opti
 
 /// Runs one training run into `run_dir`. `log` receives progress lines.
 pub fn run(cfg: &Config, run_dir: &Path, log: &mut dyn FnMut(&str)) -> Result<Report, TrainError> {
-    let io = |source| TrainError::RunDir { path: run_dir.to_owned(), source };
-    let start = Instant::now();
-    std::fs::create_dir_all(run_dir).map_err(io)?;
-    let config_text = toml::to_string_pretty(cfg).unwrap_or_default();
-    std::fs::write(run_dir.join("config.toml"), config_text).map_err(io)?;
-    let mut metrics = BufWriter::new(File::create(run_dir.join("metrics.jsonl")).map_err(io)?);
-    let mut evals = BufWriter::new(File::create(run_dir.join("eval.jsonl")).map_err(io)?);
-
+    let mut out = RunDir::create(cfg, run_dir, Instant::now())?;
     let mut env = AnyEnv::new(cfg.task)?;
     let mut eval_env = AnyEnv::new(cfg.task)?;
     let spec = env.spec().clone();
@@ -254,13 +233,10 @@ pub fn run(cfg: &Config, run_dir: &Path, log: &mut dyn FnMut(&str)) -> Result<Re
     let mut scratch = RolloutScratch::default();
     let mut episode = Episode::default();
     let (mut kept, mut discarded, mut failed) = (0usize, 0usize, 0usize);
-    let mut first_at_95 = None;
     if cfg.awet.enabled {
         // Where the offline stage leaves the policy: the learning curve's first point.
         let report = evaluate(&mut eval_env, &mut agent.policy(), cfg.eval.episodes, cfg.seed);
-        let l = EvalLine { episodes_kept: 0, updates: agent.updates(), wall_seconds: start.elapsed().as_secs_f64(), report: &report };
-        writeln!(evals, "{}", serde_json::to_string(&l).unwrap_or_default()).map_err(io)?;
-        evals.flush().map_err(io)?;
+        out.eval_line(0, agent.updates(), &report)?;
         log(&format!("after the offline stage: eval success {:.0}%, return {:.2}", 100.0 * report.success_rate, report.mean_return));
     }
     let max_attempts = 20 * cfg.online.episodes;
@@ -279,12 +255,7 @@ pub fn run(cfg: &Config, run_dir: &Path, log: &mut dyn FnMut(&str)) -> Result<Re
             dtw: episode.dtw,
             steps: episode.steps,
             updates: agent.updates(),
-            a_a: None,
-            a_a_out_of_range: 0,
-            critic_loss: None,
-            actor_loss: None,
-            q_agent: None,
-            q_expert: None,
+            means: Means::default(),
             wall_seconds: 0.0,
         };
         if error {
@@ -304,53 +275,38 @@ pub fn run(cfg: &Config, run_dir: &Path, log: &mut dyn FnMut(&str)) -> Result<Re
                 }
                 sum.add(&agent.update(&batch_a, &batch_e));
             }
-            sum.fill(&mut line);
+            line.means = sum.means();
             line.updates = agent.updates();
         }
-        line.wall_seconds = start.elapsed().as_secs_f64();
-        writeln!(metrics, "{}", serde_json::to_string(&line).unwrap_or_default()).map_err(io)?;
+        line.wall_seconds = out.elapsed();
+        out.metric(&line)?;
 
         if line.kept && (kept % cfg.eval.every == 0) && kept < cfg.online.episodes {
             let report = evaluate(&mut eval_env, &mut agent.policy(), cfg.eval.episodes, cfg.seed);
-            if first_at_95.is_none() && report.success_rate >= 0.95 {
-                first_at_95 = Some(kept);
-            }
-            let l = EvalLine { episodes_kept: kept, updates: agent.updates(), wall_seconds: start.elapsed().as_secs_f64(), report: &report };
-            writeln!(evals, "{}", serde_json::to_string(&l).unwrap_or_default()).map_err(io)?;
-            evals.flush().map_err(io)?;
-            metrics.flush().map_err(io)?;
+            out.eval(kept, agent.updates(), &report)?;
             log(&format!(
                 "episode {kept}/{} ({discarded} discarded): eval success {:.0}%, return {:.2}, {:.0} s",
                 cfg.online.episodes,
                 100.0 * report.success_rate,
                 report.mean_return,
-                start.elapsed().as_secs_f64()
+                out.elapsed()
             ));
         }
     }
-    metrics.flush().map_err(io)?;
 
     let mut policy = agent.policy();
-    policy.save(&run_dir.join("policy.npz")).map_err(io)?;
+    out.save_policy(&policy)?;
     let fin = evaluate(&mut eval_env, &mut policy, cfg.eval.episodes, cfg.seed);
-    if first_at_95.is_none() && fin.success_rate >= 0.95 {
-        first_at_95 = Some(kept);
-    }
-    let l = EvalLine { episodes_kept: kept, updates: agent.updates(), wall_seconds: start.elapsed().as_secs_f64(), report: &fin };
-    writeln!(evals, "{}", serde_json::to_string(&l).unwrap_or_default()).map_err(io)?;
-    evals.flush().map_err(io)?;
-    let report = Report {
+    out.eval(kept, agent.updates(), &fin)?;
+    let report = out.finish(Report {
         episodes: kept,
         discarded,
         failed,
         updates: agent.updates(),
         s_th: threshold,
         offline_seconds,
-        wall_seconds: start.elapsed().as_secs_f64(),
-        first_episode_at_95: first_at_95,
         ..Report::from_eval(cfg, &fin)
-    };
-    std::fs::write(run_dir.join("report.json"), serde_json::to_string_pretty(&report).unwrap_or_default()).map_err(io)?;
+    })?;
     log(&format!(
         "done: {kept} episodes kept, {discarded} discarded; success {:.0}%, return {:.2}; {:.0} s; run directory {}",
         100.0 * report.success_rate,
@@ -413,11 +369,5 @@ impl Summary {
             q_agent: Some(self.q_agent / n),
             q_expert: Some(self.q_expert / n),
         }
-    }
-
-    fn fill(&self, line: &mut EpisodeLine) {
-        let m = self.means();
-        (line.a_a, line.a_a_out_of_range, line.critic_loss) = (m.a_a, m.a_a_out_of_range, m.critic_loss);
-        (line.actor_loss, line.q_agent, line.q_expert) = (m.actor_loss, m.q_agent, m.q_expert);
     }
 }

@@ -5,17 +5,9 @@
 use std::process::ExitCode;
 use std::time::Duration;
 
-use awet_actor::grpc::{register, spawn_weights, GrpcTransport};
-use awet_actor::run::run;
-use awet_actor::shm::ShmTransport;
-use awet_actor::transport::Transport;
-use clap::{Parser, ValueEnum};
-
-#[derive(Debug, Clone, Copy, ValueEnum)]
-enum Kind {
-    Grpc,
-    Shm,
-}
+use awet_actor::run::{join, Kind};
+use awet_common::cli::parse_args;
+use clap::Parser;
 
 /// An AWET actor process.
 #[derive(Debug, Parser)]
@@ -39,16 +31,17 @@ struct Cli {
 }
 
 fn main() -> ExitCode {
-    let cli = match Cli::try_parse() {
-        Ok(c) => c,
-        Err(e) => {
-            let code = if e.use_stderr() { 64 } else { 0 };
-            let _ = e.print();
-            return ExitCode::from(code);
-        }
+    let cli: Cli = match parse_args() {
+        Ok(cli) => cli,
+        Err(code) => return code,
     };
-    match main_with(&cli) {
-        Ok(()) => ExitCode::SUCCESS,
+    let id = cli.id;
+    let result = join(&cli.learner, id, cli.transport, cli.episodes, Duration::from_secs(cli.patience), &mut |line| eprintln!("actor {id}: {line}"));
+    match result {
+        Ok(summary) => {
+            println!("{}", serde_json::to_string(&summary).unwrap_or_default());
+            ExitCode::SUCCESS
+        }
         Err(e) => {
             eprintln!("actor {}: {e}", cli.id);
             ExitCode::from(1)
@@ -56,24 +49,3 @@ fn main() -> ExitCode {
     }
 }
 
-fn main_with(cli: &Cli) -> Result<(), String> {
-    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().map_err(|e| e.to_string())?;
-    let patience = Duration::from_secs(cli.patience);
-    let name = match cli.transport {
-        Kind::Grpc => "grpc",
-        Kind::Shm => "shm",
-    };
-    let (_, reply) = rt.block_on(register(&cli.learner, cli.id, name, patience))?;
-    eprintln!("actor {}: registered with {} ({}, {} transport, policy v{})", cli.id, cli.learner, reply.task, name, reply.policy_version);
-    let mut transport: Box<dyn Transport> = match cli.transport {
-        Kind::Grpc => {
-            let feed = spawn_weights(rt.handle(), cli.learner.clone(), cli.id, reply.obs_dim as usize, reply.act_dim as usize, patience);
-            Box::new(GrpcTransport::new(rt.handle().clone(), &cli.learner, cli.id, feed, patience))
-        }
-        Kind::Shm => Box::new(ShmTransport::open(&reply)?),
-    };
-    let id = cli.id;
-    let summary = run(cli.id, name, &reply, transport.as_mut(), cli.episodes, &mut |line| eprintln!("actor {id}: {line}"))?;
-    println!("{}", serde_json::to_string(&summary).unwrap_or_default());
-    Ok(())
-}

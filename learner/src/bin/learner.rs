@@ -8,6 +8,7 @@ use std::process::ExitCode;
 
 use awet_learner::config::Config;
 use awet_learner::{service, trainer};
+use awet_common::cli::parse_args;
 use clap::Parser;
 
 /// Train AWET (or plain TD3) on one task: the environment in process, or served to actors.
@@ -29,13 +30,9 @@ struct Cli {
 }
 
 fn main() -> ExitCode {
-    let cli = match Cli::try_parse() {
-        Ok(c) => c,
-        Err(e) => {
-            let code = if e.use_stderr() { 64 } else { 0 };
-            let _ = e.print();
-            return ExitCode::from(code);
-        }
+    let cli: Cli = match parse_args() {
+        Ok(cli) => cli,
+        Err(code) => return code,
     };
     let mut overrides = cli.overrides.clone();
     if let Some(addr) = &cli.listen {

@@ -1,0 +1,99 @@
+//! The run directory both learners write: `config.toml`, `metrics.jsonl`, `eval.jsonl`,
+//! `policy.npz` and `report.json`.
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use awet_common::eval::EvalReport;
+use awet_common::mlp::MlpPolicy;
+use serde::Serialize;
+
+use crate::config::Config;
+use crate::trainer::{Report, TrainError};
+
+/// One line of `eval.jsonl`.
+#[derive(Debug, Serialize)]
+struct EvalLine<'a> {
+    episodes_kept: usize,
+    updates: u64,
+    wall_seconds: f64,
+    #[serde(flatten)]
+    report: &'a EvalReport,
+}
+
+/// An open run directory; `start` is when the run began (its wall clock).
+#[derive(Debug)]
+pub struct RunDir {
+    path: PathBuf,
+    start: Instant,
+    metrics: BufWriter<File>,
+    evals: BufWriter<File>,
+    /// Kept episodes at the first evaluation with at least 95% success.
+    first_at_95: Option<usize>,
+}
+
+impl RunDir {
+    /// Creates the directory, writes the config used and opens the two JSON-lines files.
+    pub fn create(cfg: &Config, path: &Path, start: Instant) -> Result<RunDir, TrainError> {
+        let io = io_error(path);
+        std::fs::create_dir_all(path).map_err(&io)?;
+        std::fs::write(path.join("config.toml"), toml::to_string_pretty(cfg).unwrap_or_default()).map_err(&io)?;
+        let metrics = BufWriter::new(File::create(path.join("metrics.jsonl")).map_err(&io)?);
+        let evals = BufWriter::new(File::create(path.join("eval.jsonl")).map_err(&io)?);
+        Ok(RunDir { path: path.to_owned(), start, metrics, evals, first_at_95: None })
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Seconds since the run began.
+    pub fn elapsed(&self) -> f64 {
+        self.start.elapsed().as_secs_f64()
+    }
+
+    /// Appends one line to `metrics.jsonl` (buffered; flushed with each evaluation).
+    pub fn metric(&mut self, line: &impl Serialize) -> Result<(), TrainError> {
+        let text = serde_json::to_string(line).unwrap_or_default();
+        writeln!(self.metrics, "{text}").map_err(io_error(&self.path))
+    }
+
+    /// Appends an evaluation to `eval.jsonl` and flushes both files.
+    pub fn eval_line(&mut self, episodes_kept: usize, updates: u64, report: &EvalReport) -> Result<(), TrainError> {
+        let line = EvalLine { episodes_kept, updates, wall_seconds: self.elapsed(), report };
+        let text = serde_json::to_string(&line).unwrap_or_default();
+        let io = io_error(&self.path);
+        writeln!(self.evals, "{text}").map_err(&io)?;
+        self.evals.flush().map_err(&io)?;
+        self.metrics.flush().map_err(&io)
+    }
+
+    /// An evaluation of the learning curve: written, and counted for `first_episode_at_95`.
+    pub fn eval(&mut self, episodes_kept: usize, updates: u64, report: &EvalReport) -> Result<(), TrainError> {
+        if self.first_at_95.is_none() && report.success_rate >= 0.95 {
+            self.first_at_95 = Some(episodes_kept);
+        }
+        self.eval_line(episodes_kept, updates, report)
+    }
+
+    /// Saves the final policy as `policy.npz`.
+    pub fn save_policy(&self, policy: &MlpPolicy) -> Result<(), TrainError> {
+        policy.save(&self.path.join("policy.npz")).map_err(io_error(&self.path))
+    }
+
+    /// Completes `report` with the wall time and the first episode at 95%, and writes it as
+    /// `report.json`.
+    pub fn finish(&mut self, report: Report) -> Result<Report, TrainError> {
+        self.metrics.flush().map_err(io_error(&self.path))?;
+        let report = Report { wall_seconds: self.elapsed(), first_episode_at_95: self.first_at_95, ..report };
+        std::fs::write(self.path.join("report.json"), serde_json::to_string_pretty(&report).unwrap_or_default()).map_err(io_error(&self.path))?;
+        Ok(report)
+    }
+}
+
+/// An I/O error in the run directory at `path`.
+pub fn io_error(path: &Path) -> impl Fn(std::io::Error) -> TrainError + '_ {
+    move |source| TrainError::RunDir { path: path.to_owned(), source }
+}
