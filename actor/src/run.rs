@@ -63,7 +63,7 @@ pub fn join(learner: &str, actor_id: u32, kind: Kind, max_episodes: Option<u64>,
             let feed = spawn_weights(rt.handle(), learner.to_owned(), actor_id, reply.obs_dim as usize, reply.act_dim as usize, patience);
             Box::new(GrpcTransport::new(rt.handle().clone(), learner, actor_id, feed, patience))
         }
-        Kind::Shm => Box::new(ShmTransport::open(&reply)?),
+        Kind::Shm => Box::new(ShmTransport::open(&reply, patience)?),
     };
     run(actor_id, name, &reply, transport.as_mut(), max_episodes, log)
 }

@@ -4,6 +4,8 @@
 
 use awet_proto::shm::{self, RolloutHeader, KIND_DISCARDED, KIND_LAST, KIND_ROLLOUT};
 use awet_proto::v1 as pb;
+use std::time::{Duration, Instant};
+
 use iceoryx2::prelude::*;
 
 use crate::transport::{weights_from_wire, Flow, Shipment, Transport, Weights};
@@ -12,11 +14,14 @@ use crate::transport::{weights_from_wire, Flow, Shipment, Transport, Weights};
 pub struct ShmTransport {
     _node: Node<ipc::Service>,
     rollouts: shm::RolloutPublisher,
+    /// Wakes the learner's reader after each sample.
+    ready: iceoryx2::port::notifier::Notifier<ipc::Service>,
     weights: shm::WeightsSubscriber,
     obs_dim: usize,
     act_dim: usize,
     done: bool,
     buffer: Vec<f32>,
+    patience: Duration,
 }
 
 impl std::fmt::Debug for ShmTransport {
@@ -26,8 +31,9 @@ impl std::fmt::Debug for ShmTransport {
 }
 
 impl ShmTransport {
-    /// Opens the learner's two services (named in its registration reply).
-    pub fn open(reply: &pb::RegisterReply) -> Result<Self, String> {
+    /// Opens the learner's services (named in its registration reply). A learner that takes no
+    /// rollout from its queue for `patience` is taken for dead: the send fails.
+    pub fn open(reply: &pb::RegisterReply, patience: Duration) -> Result<Self, String> {
         if reply.shm_rollouts.is_empty() {
             return Err("the learner offers no shared-memory transport".into());
         }
@@ -36,26 +42,35 @@ impl ShmTransport {
             set_log_level(LogLevel::Error);
             NodeBuilder::new().create::<ipc::Service>()
         }.map_err(|e| format!("iceoryx2 node: {e:?}"))?;
-        let rollouts = shm::actor_rollouts(&node, &reply.shm_rollouts, shm::rollout_len(t, o, a))?;
+        let rollouts = shm::actor_rollouts(&node, &reply.shm_rollouts, shm::rollout_len(t, o, a), patience)?;
+        let ready = shm::actor_ready(&node, &reply.shm_rollouts)?;
         let weights = shm::actor_weights(&node, &reply.shm_weights)?;
-        Ok(ShmTransport { _node: node, rollouts, weights, obs_dim: o, act_dim: a, done: false, buffer: Vec::new() })
+        Ok(ShmTransport { _node: node, rollouts, ready, weights, obs_dim: o, act_dim: a, done: false, buffer: Vec::new(), patience })
     }
 
     /// Sends one sample, and again until the learner's subscriber has it: a send that reached
     /// no subscriber (the connection not made yet) is not a delivery.
     fn send(&mut self, header: RolloutHeader) -> Result<Flow, String> {
-        let start = std::time::Instant::now();
+        let start = Instant::now();
         loop {
             let mut sample = self.rollouts.loan_slice_uninit(self.buffer.len()).map_err(|e| format!("shared-memory loan: {e:?}"))?;
             *sample.user_header_mut() = header;
-            let delivered = sample.write_from_slice(&self.buffer).send().map_err(|e| format!("shared-memory send: {e:?}"))?;
+            let delivered = sample.write_from_slice(&self.buffer).send().map_err(|e| {
+                if start.elapsed() >= self.patience {
+                    format!("the learner took nothing from its shared-memory queue for {} s (it has stopped?)", self.patience.as_secs())
+                } else {
+                    format!("shared-memory send: {e:?}")
+                }
+            })?;
             if delivered > 0 {
+                // A lost wake-up only delays the sample until the reader's next look (1 ms).
+                let _ = self.ready.notify();
                 return Ok(if self.done { Flow::Done } else { Flow::Continue });
             }
-            if start.elapsed() > std::time::Duration::from_secs(30) {
+            if start.elapsed() > Duration::from_secs(30) {
                 return Err("no learner subscribed to the shared-memory rollout service for 30 s".into());
             }
-            std::thread::sleep(std::time::Duration::from_millis(5));
+            std::thread::sleep(Duration::from_millis(5));
         }
     }
 }

@@ -1,5 +1,7 @@
-//! The agent: TD3 with AWET's offline stage and online losses (spec §2–§4). Plain TD3 is the
-//! same code with `awet.enabled = false` (no expert terms, no pre-training).
+//! The agent: TD3 or DDPG with AWET's offline stage and online losses (spec §2–§4). Plain TD3
+//! and DDPG are the same code with `awet.enabled = false` (no expert terms, no pre-training).
+//! DDPG (`algo = "ddpg"`) uses critic 1 alone wherever TD3 takes the minimum of its twins, no
+//! target smoothing and no policy delay.
 //!
 //! [`Agent::update`] takes one agent batch and one expert batch and returns plain numbers;
 //! the loop that feeds it lives in [`crate::trainer`].
@@ -14,13 +16,13 @@ use rand_distr::{Distribution, Normal};
 
 use crate::awet::{self, AgentAdvantage};
 use crate::buffer::{Batch, ExpertBuffer};
-use crate::config::{Advantage, Config, Preset};
+use crate::config::{Advantage, Algo, Config, Preset};
 use crate::nets::{matrix, Actor, Critic};
 
 /// What one update measured.
 #[derive(Debug, Clone, Copy, Default, serde::Serialize)]
 pub struct UpdateMetrics {
-    /// The loss each critic was trained on.
+    /// The loss each critic was trained on (DDPG has one critic: both entries are its loss).
     pub critic_loss: [f64; 2],
     /// The actor's loss, on updates that trained it.
     pub actor_loss: Option<f64>,
@@ -101,6 +103,17 @@ impl Agent {
         }
     }
 
+    /// TD3's twin critics (and smoothing, and delay); DDPG has one critic.
+    fn twin(&self) -> bool {
+        self.cfg.algo == Algo::Td3
+    }
+
+    /// `min_i Q_φi(s, a)` for TD3, `Q_φ1(s, a)` for DDPG.
+    fn q_min(&self, s: Tensor<2>, a: Tensor<2>) -> Tensor<2> {
+        let q1 = self.critic1.forward(s.clone(), a.clone());
+        if self.twin() { q1.min_pair(self.critic2.forward(s, a)) } else { q1 }
+    }
+
     /// Updates done so far.
     pub fn updates(&self) -> u64 {
         self.updates
@@ -146,12 +159,19 @@ impl Agent {
                 self.critic1.mlp.l2(),
                 lambda1,
             );
-            let l2 = awet::critic_pretrain_loss((self.critic2.forward(s, a) - q_e).square().mean(), self.critic2.mlp.l2(), lambda1);
-            let mut grads = (l1.clone() + l2.clone()).backward();
+            let twin = self.twin();
+            let l2 = if twin {
+                awet::critic_pretrain_loss((self.critic2.forward(s, a) - q_e).square().mean(), self.critic2.mlp.l2(), lambda1)
+            } else {
+                l1.clone()
+            };
+            let mut grads = if twin { l1.clone() + l2.clone() } else { l1.clone() }.backward();
             let g1 = GradientsParams::from_module(&mut grads, &self.critic1);
-            let g2 = GradientsParams::from_module(&mut grads, &self.critic2);
             self.critic1 = self.critic1_opt.step(lr, self.critic1.clone(), g1);
-            self.critic2 = self.critic2_opt.step(lr, self.critic2.clone(), g2);
+            if twin {
+                let g2 = GradientsParams::from_module(&mut grads, &self.critic2);
+                self.critic2 = self.critic2_opt.step(lr, self.critic2.clone(), g2);
+            }
             if step + 1 == steps {
                 last = [scalar(l1), scalar(l2)];
             }
@@ -175,7 +195,7 @@ impl Agent {
             let mu = self.actor.forward(s.clone());
             let loss = match self.cfg.preset {
                 Preset::Paper => {
-                    let q = self.critic1.forward(s.clone(), mu.clone()).min_pair(self.critic2.forward(s, mu.clone()));
+                    let q = self.q_min(s, mu.clone());
                     let l_bc = (mu - a).square().sum_dim(1).mean();
                     awet::actor_pretrain_loss_paper(q.mean(), l_bc, self.actor.mlp.l2(), c_l, lambda2)
                 }
@@ -197,7 +217,7 @@ impl Agent {
     }
 
     /// One online update (spec §3): critics every call, the actor and the targets every
-    /// `policy_delay` calls. `expert` is ignored (and may be empty) when AWET is off.
+    /// `policy_delay` calls (every call for DDPG). `expert` is ignored (and may be empty) when AWET is off.
     ///
     /// # Shapes
     /// `agent`: [`BatchSizes::agent`] rows, `expert`: [`BatchSizes::expert`] rows.
@@ -206,26 +226,28 @@ impl Agent {
         let aw = self.cfg.awet.clone();
         let (dev, plain) = (self.device.clone(), self.plain.clone());
         let n_a = agent.len;
+        let twin = self.twin();
 
-        // TD3 target on B_A, on the plain device: no graph.
-        self.noise.clear();
-        match Normal::new(0.0f32, on.target_noise as f32) {
-            Ok(normal) => self.noise.extend((0..n_a * self.act_dim).map(|_| normal.sample(&mut self.rng))),
-            Err(_) => self.noise.resize(n_a * self.act_dim, 0.0),
-        }
+        // The target on B_A, on the plain device: no graph.
         let s2 = self.states(agent, true, &plain);
-        let a2 = awet::target_action(self.actor_target.forward(s2.clone()), matrix(&self.noise, n_a, self.act_dim, &plain), on.target_noise_clip);
-        let y = awet::td3_target(
-            matrix(&agent.rew, n_a, 1, &plain),
-            matrix(&agent.done, n_a, 1, &plain),
-            self.critic1_target.forward(s2.clone(), a2.clone()),
-            self.critic2_target.forward(s2, a2),
-            on.gamma,
-        );
+        let (r, done) = (matrix(&agent.rew, n_a, 1, &plain), matrix(&agent.done, n_a, 1, &plain));
+        let y = if twin {
+            self.noise.clear();
+            match Normal::new(0.0f32, on.target_noise as f32) {
+                Ok(normal) => self.noise.extend((0..n_a * self.act_dim).map(|_| normal.sample(&mut self.rng))),
+                Err(_) => self.noise.resize(n_a * self.act_dim, 0.0),
+            }
+            let a2 = awet::target_action(self.actor_target.forward(s2.clone()), matrix(&self.noise, n_a, self.act_dim, &plain), on.target_noise_clip);
+            awet::td3_target(r, done, self.critic1_target.forward(s2.clone(), a2.clone()), self.critic2_target.forward(s2, a2), on.gamma)
+        } else {
+            let a2 = self.actor_target.forward(s2.clone());
+            awet::ddpg_target(r, done, self.critic1_target.forward(s2, a2), on.gamma)
+        };
 
+        // DDPG's one critic stands in both places; its loss is counted once below.
         let (s_a, a_a) = (self.states(agent, false, &dev), self.actions(agent, &dev));
         let q1_a = self.critic1.forward(s_a.clone(), a_a.clone());
-        let q2_a = self.critic2.forward(s_a.clone(), a_a);
+        let q2_a = if twin { self.critic2.forward(s_a.clone(), a_a) } else { q1_a.clone() };
         let l_ba = [(q1_a.clone() - y.clone()).square().mean(), (q2_a.clone() - y).square().mean()];
         let q_means_a = [scalar(q1_a.mean()), scalar(q2_a.mean())];
 
@@ -233,13 +255,14 @@ impl Agent {
         let (loss1, loss2, total) = if !aw.enabled {
             m.q_agent = q_means_a[0].min(q_means_a[1]);
             let [l1, l2] = l_ba;
-            (l1.clone(), l2.clone(), l1 + l2)
+            let total = if twin { l1.clone() + l2.clone() } else { l1.clone() };
+            (l1, l2, total)
         } else {
             let n_e = expert.len;
             let (s_e, a_e) = (self.states(expert, false, &dev), self.actions(expert, &dev));
             let q_e = matrix(&expert.q_e, n_e, 1, &dev);
             let q1_e = self.critic1.forward(s_e.clone(), a_e.clone());
-            let q2_e = self.critic2.forward(s_e, a_e);
+            let q2_e = if twin { self.critic2.forward(s_e, a_e) } else { q1_e.clone() };
             let q_means_e = [scalar(q1_e.clone().mean()), scalar(q2_e.clone().mean())];
             let l_be = [(q1_e - q_e.clone()).square().mean(), (q2_e - q_e).square().mean()];
             // A_A from the critic whose mean Q on B_A is the lowest.
@@ -262,12 +285,15 @@ impl Agent {
                     let [lbe1, lbe2] = l_be;
                     let l1 = awet::critic_loss_paper(lba1, lbe1, w, c_clip);
                     let l2 = awet::critic_loss_paper(lba2, lbe2, w, c_clip);
-                    (l1.clone(), l2.clone(), l1 + l2)
+                    let total = if twin { l1.clone() + l2.clone() } else { l1.clone() };
+                    (l1, l2, total)
                 }
                 Preset::Reference => {
                     let [lba1, lba2] = l_ba;
                     let [lbe1, lbe2] = l_be;
-                    let l = awet::critic_loss_reference(lba1 + lba2, lbe1 + lbe2, w, aw.c_e, c_clip);
+                    // Summed over the critics: two for TD3, one for DDPG.
+                    let (l_a, l_e) = if twin { (lba1 + lba2, lbe1 + lbe2) } else { (lba1, lbe1) };
+                    let l = awet::critic_loss_reference(l_a, l_e, w, aw.c_e, c_clip);
                     (l.clone(), l.clone(), l)
                 }
             }
@@ -275,13 +301,16 @@ impl Agent {
         m.critic_loss = [scalar(loss1), scalar(loss2)];
         let mut grads = total.backward();
         let g1 = GradientsParams::from_module(&mut grads, &self.critic1);
-        let g2 = GradientsParams::from_module(&mut grads, &self.critic2);
         let lr = self.cfg.network.lr;
         self.critic1 = self.critic1_opt.step(lr, self.critic1.clone(), g1);
-        self.critic2 = self.critic2_opt.step(lr, self.critic2.clone(), g2);
+        if twin {
+            let g2 = GradientsParams::from_module(&mut grads, &self.critic2);
+            self.critic2 = self.critic2_opt.step(lr, self.critic2.clone(), g2);
+        }
         self.updates += 1;
 
-        if self.updates % on.policy_delay as u64 == 0 {
+        let delay = if twin { on.policy_delay as u64 } else { 1 };
+        if self.updates % delay == 0 {
             let mu_a = self.actor.forward(s_a.clone());
             let loss = if !aw.enabled {
                 self.critic1.forward(s_a, mu_a).mean().neg()
@@ -290,8 +319,8 @@ impl Agent {
                 let mu_e = self.actor.forward(s_e.clone());
                 match self.cfg.preset {
                     Preset::Paper => {
-                        let l_qa = self.critic1.forward(s_a.clone(), mu_a.clone()).min_pair(self.critic2.forward(s_a, mu_a)).mean();
-                        let l_qe = self.critic1.forward(s_e.clone(), mu_e.clone()).min_pair(self.critic2.forward(s_e, mu_e.clone())).mean();
+                        let l_qa = self.q_min(s_a, mu_a).mean();
+                        let l_qe = self.q_min(s_e, mu_e.clone()).mean();
                         let l_bc = (mu_e - a_e).square().sum_dim(1).mean();
                         awet::actor_loss_paper(l_qa, l_qe, l_bc, aw.c_l)
                     }
@@ -310,8 +339,59 @@ impl Agent {
             let tau = on.tau;
             self.actor_target.mlp.soft_update(&self.actor.mlp, tau);
             self.critic1_target.mlp.soft_update(&self.critic1.mlp, tau);
-            self.critic2_target.mlp.soft_update(&self.critic2.mlp, tau);
+            if twin {
+                self.critic2_target.mlp.soft_update(&self.critic2.mlp, tau);
+            }
         }
         m
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::path::Path;
+
+    use rand::Rng;
+
+    use super::*;
+
+    fn agent(algo: &str) -> Agent {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/configs/reacher.toml");
+        let o = [format!("algo=\"{algo}\""), "network.hidden=[16, 16]".to_owned()];
+        let cfg = Config::load(&path, &o).unwrap_or_else(|e| panic!("{e}"));
+        Agent::new(&cfg, 10, 2)
+    }
+
+    fn batch(rng: &mut impl Rng, n: usize) -> Batch {
+        let mut v = |k: usize| (0..k).map(|_| rng.random_range(-1.0f32..1.0)).collect::<Vec<_>>();
+        Batch { len: n, obs: v(n * 10), act: v(n * 2), rew: v(n), next_obs: v(n * 10), done: vec![0.0; n], q_e: v(n) }
+    }
+
+    fn run(algo: &str) -> (Vec<bool>, bool, [f64; 2]) {
+        let mut a = agent(algo);
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let sizes = a.batch_sizes();
+        let before = a.critic2.mlp.export();
+        let mut actor_steps = Vec::new();
+        let mut last = UpdateMetrics::default();
+        for _ in 0..4 {
+            last = a.update(&batch(&mut rng, sizes.agent), &batch(&mut rng, sizes.expert));
+            actor_steps.push(last.actor_loss.is_some());
+        }
+        (actor_steps, a.critic2.mlp.export() != before, last.critic_loss)
+    }
+
+    /// DDPG: the actor on every update, critic 2 never trained, one loss reported twice; TD3:
+    /// the actor every `policy_delay` (2) updates and both critics trained.
+    #[test]
+    fn ddpg_has_one_critic_and_no_policy_delay() {
+        let (actor, critic2_moved, loss) = run("ddpg");
+        assert_eq!(actor, vec![true; 4]);
+        assert!(!critic2_moved);
+        assert_eq!(loss[0], loss[1]);
+        let (actor, critic2_moved, loss) = run("td3");
+        assert_eq!(actor, vec![false, true, false, true]);
+        assert!(critic2_moved);
+        assert_ne!(loss[0], loss[1]);
     }
 }

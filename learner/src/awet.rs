@@ -36,8 +36,17 @@ pub fn target_action(mu_next: Tensor<2>, noise: Tensor<2>, c: f64) -> Tensor<2> 
 /// y = r + γ (1 − d) min_i Q_φ'i(s', a')
 /// ```
 pub fn td3_target(r: Tensor<2>, done: Tensor<2>, q1_next: Tensor<2>, q2_next: Tensor<2>, gamma: f64) -> Tensor<2> {
+    ddpg_target(r, done, q1_next.min_pair(q2_next), gamma)
+}
+
+/// DDPG's target with its one target critic (and `a' = μθ'(s')`, no smoothing), without gradient.
+///
+/// ```text
+/// y = r + γ (1 − d) Q_φ'(s', a')
+/// ```
+pub fn ddpg_target(r: Tensor<2>, done: Tensor<2>, q_next: Tensor<2>, gamma: f64) -> Tensor<2> {
     let not_done = done.neg().add_scalar(1.0);
-    (r + not_done.mul(q1_next.min_pair(q2_next)).mul_scalar(gamma)).detach()
+    (r + not_done.mul(q_next).mul_scalar(gamma)).detach()
 }
 
 /// The agent advantage of one update, with its diagnostics.
@@ -214,6 +223,14 @@ mod tests {
         assert_eq!(values(y), vec![-1.0 + 0.5 * -4.0, -1.0]);
         let a = target_action(col(&[0.9, 0.0, -0.2], &d), col(&[0.3, -2.0, 0.1], &d), 0.5);
         assert_eq!(values(a), vec![1.0, -0.5, -0.1]);
+    }
+
+    /// DDPG's target: the one target critic, not bootstrapped where done.
+    #[test]
+    fn ddpg_target_by_hand() {
+        let d = Device::flex();
+        let y = ddpg_target(col(&[-1.0, -1.0], &d), col(&[0.0, 1.0], &d), col(&[-2.0, -3.0], &d), 0.5);
+        assert_eq!(values(y), vec![-1.0 + 0.5 * -2.0, -1.0]);
     }
 
     /// Eq. 7 on hand values, its guard near a zero denominator and the out-of-range flag.

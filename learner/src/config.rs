@@ -8,11 +8,15 @@ use awet_common::dtw::ThresholdVariant;
 use awet_common::tasks::TaskName;
 use serde::{Deserialize, Serialize};
 
-/// The base algorithm AWET wraps. (DDPG and SAC are not built yet.)
+/// The base algorithm AWET wraps (SAC is not built yet).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Algo {
+    /// Twin critics, target policy smoothing, delayed actor updates.
     Td3,
+    /// One critic, no target smoothing, the actor updated every step (`policy_delay`,
+    /// `target_noise` and `target_noise_clip` are not used).
+    Ddpg,
 }
 
 /// Which form of the losses: the paper's equations or the reference code's (spec §4).

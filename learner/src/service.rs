@@ -32,6 +32,7 @@ use serde::Serialize;
 use tokio::sync::{mpsc, watch};
 use tokio_stream::wrappers::{ReceiverStream, WatchStream};
 use tokio_stream::{Stream, StreamExt};
+use tonic::transport::server::TcpIncoming;
 use tonic::{Request, Response, Status, Streaming};
 
 use crate::agent::{Agent, UpdateMetrics};
@@ -896,13 +897,15 @@ impl Server {
         let limit = cfg.service.max_message_mib * 1024 * 1024;
         let service = LearnerServer::new(LearnerService { shared: shared.clone() }).max_decoding_message_size(limit).max_encoding_message_size(limit);
         let (stop, stop_rx) = tokio::sync::oneshot::channel::<()>();
+        // TCP_NODELAY: without it a rollout's last segment waits for the actor's delayed ACK,
+        // about 40 ms (measured by the transport benchmark).
         let task = runtime.spawn(async move {
             health.set_serving::<LearnerServer<LearnerService>>().await;
             tonic::transport::Server::builder()
                 .add_service(health_service)
                 .add_service(reflection)
                 .add_service(service)
-                .serve_with_incoming_shutdown(tokio_stream::wrappers::TcpListenerStream::new(listener), async {
+                .serve_with_incoming_shutdown(TcpIncoming::from(listener).with_nodelay(Some(true)), async {
                     let _ = stop_rx.await;
                 })
                 .await

@@ -3,7 +3,9 @@
 //! iceoryx2 ports stay on the thread that made them. While ingest holds a rollout back
 //! (backpressure), this thread stops reading, the queue fills, and the actors' publishers block.
 
-use std::sync::mpsc::{Receiver, Sender, TrySendError};
+use std::sync::mpsc::{Receiver, Sender};
+
+use crossbeam_channel::SendTimeoutError;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -29,11 +31,12 @@ pub fn serve(
             NodeBuilder::new().create::<ipc::Service>()
         }.map_err(|e| format!("iceoryx2 node: {e:?}"))?;
         let rollouts = shm::learner_rollouts(&node, &shm::rollout_service(port), max_actors, buffer)?;
+        let ready = shm::learner_ready(&node, &shm::rollout_service(port), max_actors)?;
         // Sized for the policy as first published; larger ones reallocate.
         let publisher = shm::learner_weights(&node, &shm::weights_service(port), max_actors, 1 << 16)?;
-        Ok::<_, String>((node, rollouts, publisher))
+        Ok::<_, String>((node, rollouts, ready, publisher))
     })();
-    let (_node, rollouts, publisher) = match ports {
+    let (_node, rollouts, ready, publisher) = match ports {
         Ok(p) => {
             let _ = ready.send(Ok(()));
             p
@@ -46,7 +49,7 @@ pub fn serve(
     // Rollouts go through the same blocking ingest as gRPC's, on a helper thread, so this one
     // keeps publishing weights while the actors are held back. The hand-over holds one message:
     // while it is taken, this thread stops reading, the queue fills and the publishers block.
-    let (to_ingest, from_reader) = std::sync::mpsc::sync_channel::<Message>(0);
+    let (to_ingest, from_reader) = crossbeam_channel::bounded::<Message>(0);
     std::thread::scope(|scope| {
         scope.spawn(move || {
             for m in from_reader {
@@ -103,14 +106,22 @@ pub fn serve(
                 }
             }
             if let Some(m) = pending.take() {
-                match to_ingest.try_send(m) {
+                // Waits up to 1 ms for the ingest thread, then looks at the weights again.
+                match to_ingest.send_timeout(m, Duration::from_millis(1)) {
                     Ok(()) => busy = true,
-                    Err(TrySendError::Full(m)) => pending = Some(m),
-                    Err(TrySendError::Disconnected(_)) => return,
+                    Err(SendTimeoutError::Timeout(m)) => {
+                        pending = Some(m);
+                        busy = true;
+                    }
+                    Err(SendTimeoutError::Disconnected(_)) => return,
                 }
             }
-            if !busy {
-                std::thread::sleep(Duration::from_micros(500));
+            // Idle: sleep until an actor's notify, or 1 ms to look at the weights.
+            if !busy
+                && let Err(e) = ready.timed_wait(|_| {}, Duration::from_millis(1))
+            {
+                eprintln!("learner: shared-memory event: {e:?}");
+                std::thread::sleep(Duration::from_millis(1));
             }
         }
     });

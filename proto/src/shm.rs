@@ -8,6 +8,8 @@
 //! - `awet/<port>/weights`: slices of `f32` with a [`WeightsHeader`], each layer's `W` then `b`.
 //!   The learner publishes with history 1, so an actor that joins late gets the newest at once;
 //!   only the newest weights matter, so older unread ones may be replaced.
+//! - `awet/<port>/rollouts-ready`: an event service; an actor notifies after each rollout
+//!   sample it sent, so the learner's reader sleeps on it instead of polling.
 
 use iceoryx2::prelude::ZeroCopySend;
 
@@ -23,6 +25,11 @@ pub const KIND_LAST: u32 = 3;
 /// The rollout service's name for a learner listening on `port`.
 pub fn rollout_service(port: u16) -> String {
     format!("awet/{port}/rollouts")
+}
+
+/// The name of the event that wakes the learner's reader, for a rollout service `rollouts`.
+pub fn ready_event(rollouts: &str) -> String {
+    format!("{rollouts}-ready")
 }
 
 /// The weights service's name for a learner listening on `port`.
@@ -70,6 +77,8 @@ pub fn weights_len(h: &WeightsHeader) -> usize {
     (0..n).map(|i| (h.sizes[i] as usize + 1) * h.sizes[i + 1] as usize).sum()
 }
 
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -104,6 +113,26 @@ pub fn learner_rollouts(node: &Node<ipc::Service>, name: &str, max_actors: usize
     service.subscriber_builder().buffer_size(depth).create().map_err(|e| format!("rollout subscriber {name}: {e:?}"))
 }
 
+/// The learner's end of the rollout-ready event (see [`ready_event`]).
+pub fn learner_ready(node: &Node<ipc::Service>, rollouts: &str, max_actors: usize) -> Result<Listener<ipc::Service>, String> {
+    let name = ready_event(rollouts);
+    let service = node
+        .service_builder(&service_name(&name)?)
+        .event()
+        .max_notifiers(max_actors)
+        .max_listeners(1)
+        .open_or_create()
+        .map_err(|e| format!("event service {name}: {e:?}"))?;
+    service.listener_builder().create().map_err(|e| format!("event listener {name}: {e:?}"))
+}
+
+/// An actor's end of the rollout-ready event.
+pub fn actor_ready(node: &Node<ipc::Service>, rollouts: &str) -> Result<Notifier<ipc::Service>, String> {
+    let name = ready_event(rollouts);
+    let service = node.service_builder(&service_name(&name)?).event().open().map_err(|e| format!("event service {name}: {e:?}"))?;
+    service.notifier_builder().create().map_err(|e| format!("event notifier {name}: {e:?}"))
+}
+
 /// The learner's end of the weights service: history 1 so late subscribers get the newest.
 pub fn learner_weights(node: &Node<ipc::Service>, name: &str, max_actors: usize, max_len: usize) -> Result<WeightsPublisher, String> {
     let service = node
@@ -126,8 +155,10 @@ pub fn learner_weights(node: &Node<ipc::Service>, name: &str, max_actors: usize,
 }
 
 /// An actor's end of the rollout service (which the learner made). A publisher that finds the
-/// learner's queue full retries until it is delivered: backpressure, never overwrite.
-pub fn actor_rollouts(node: &Node<ipc::Service>, name: &str, max_len: usize) -> Result<RolloutPublisher, String> {
+/// learner's queue full retries until it is delivered: backpressure, never overwrite. After
+/// `patience` of retries for one sample (the learner has stopped reading: it died) the send
+/// fails instead.
+pub fn actor_rollouts(node: &Node<ipc::Service>, name: &str, max_len: usize, patience: std::time::Duration) -> Result<RolloutPublisher, String> {
     let service = node
         .service_builder(&service_name(name)?)
         .publish_subscribe::<[f32]>()
@@ -141,7 +172,10 @@ pub fn actor_rollouts(node: &Node<ipc::Service>, name: &str, max_len: usize) -> 
         .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
         // Held back by the learner: sleep between retries instead of spinning on a core the
         // learner needs.
-        .set_backpressure_handler(|info: &iceoryx2::port::BackpressureInfo| {
+        .set_backpressure_handler(move |info: &iceoryx2::port::BackpressureInfo| {
+            if info.elapsed_time >= patience {
+                return iceoryx2::port::BackpressureAction::DiscardDataAndFail;
+            }
             std::thread::sleep(std::time::Duration::from_micros(if info.retries < 10 { 50 } else { 1000 }));
             iceoryx2::port::BackpressureAction::Retry
         })

@@ -8,6 +8,7 @@ use std::process::{Command, Stdio};
 
 use awet_common::tasks::{PhysState, TaskName};
 
+pub mod inproc;
 pub mod procs;
 
 /// The repository root.

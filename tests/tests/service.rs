@@ -1,5 +1,5 @@
-//! The distributed service as real processes: a learner and actors over gRPC, shared memory and
-//! both; bad rollouts; an actor killed and restarted; an actor that starts before its learner;
+//! The distributed service, as real processes and in process (threads of this test): a learner
+//! and two actors over gRPC, shared memory and both, on Pendulum and Reacher; bad rollouts; an actor killed and restarted; an actor that starts before its learner;
 //! lockstep. Each run checks that every kept rollout arrived exactly once (actor and learner
 //! counts agree), that discarded ones never reached D_A, that policy versions advanced and that
 //! status reports it all.
@@ -9,6 +9,7 @@ use std::time::Duration;
 
 use awet_proto::v1 as pb;
 use awet_proto::v1::learner_client::LearnerClient;
+use awet_tests::inproc;
 use awet_tests::procs::{actor, learner, read_json, Proc};
 use serde_json::Value;
 
@@ -71,23 +72,48 @@ fn check_run(run_dir: &Path, budget: u64, summaries: &[Value]) -> Value {
     status
 }
 
-fn run_actors(config: &str, budget: u64, extra: &[&str], transports: &[&str]) -> (Value, Vec<Value>) {
+/// How the learner and the actors run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Mode {
+    /// The `learner` and `actor` binaries.
+    Processes,
+    /// Threads of the test process (the same library code the binaries call).
+    InProcess,
+}
+
+fn run_actors(mode: Mode, config: &str, budget: u64, extra: &[&str], transports: &[&str]) -> (Value, Vec<Value>) {
     let dir = tempfile::tempdir().expect("tempdir");
     let run_dir = dir.path().join("run");
     let mut o = quick(budget);
     o.extend(extra.iter().map(|s| s.to_string()));
-    let (l, url) = learner(config, &run_dir, &refs(&o));
-    let actors: Vec<Proc> = transports.iter().enumerate().map(|(i, t)| actor(i as u32, &url, t)).collect();
-    let (ok, _) = l.finish(LIMIT);
-    assert!(ok, "learner failed");
-    let summaries: Vec<Value> = actors
-        .into_iter()
-        .map(|a| {
-            let (ok, out) = a.finish(Duration::from_secs(30));
-            assert!(ok, "actor failed");
-            summary(&out)
-        })
-        .collect();
+    let summaries: Vec<Value> = match mode {
+        Mode::Processes => {
+            let (l, url) = learner(config, &run_dir, &refs(&o));
+            let actors: Vec<Proc> = transports.iter().enumerate().map(|(i, t)| actor(i as u32, &url, t)).collect();
+            let (ok, _) = l.finish(LIMIT);
+            assert!(ok, "learner failed");
+            actors
+                .into_iter()
+                .map(|a| {
+                    let (ok, out) = a.finish(Duration::from_secs(30));
+                    assert!(ok, "actor failed");
+                    summary(&out)
+                })
+                .collect()
+        }
+        Mode::InProcess => {
+            let l = inproc::learner(config, &run_dir, &refs(&o));
+            let actors: Vec<_> = transports.iter().enumerate().map(|(i, t)| inproc::actor(i as u32, &l.url, t)).collect();
+            l.finish().unwrap_or_else(|e| panic!("learner failed: {e}"));
+            actors
+                .into_iter()
+                .map(|a| {
+                    let s = a.join().expect("actor thread").unwrap_or_else(|e| panic!("actor failed: {e}"));
+                    serde_json::to_value(&s).expect("summary")
+                })
+                .collect()
+        }
+    };
     for s in &summaries {
         assert!(u(s, "versions_seen") >= 2, "the actor's policy never advanced: {s}");
     }
@@ -95,27 +121,50 @@ fn run_actors(config: &str, budget: u64, extra: &[&str], transports: &[&str]) ->
     (status, summaries)
 }
 
-#[test]
-fn pendulum_grpc_and_shm_actors() {
-    run_actors("deploy/configs/pendulum.toml", 12, &["service.listen=\"127.0.0.1:0\""], &["grpc", "shm"]);
-}
-
-#[test]
-fn pendulum_two_shm_actors() {
-    run_actors("deploy/configs/pendulum.toml", 12, &[], &["shm", "shm"]);
-}
-
-#[test]
-fn reacher_two_grpc_actors_with_early_termination() {
-    let (status, summaries) = run_actors("deploy/configs/reacher.toml", 12, &["preset=reference"], &["grpc", "grpc"]);
+/// A learner and two actors on `task`: Pendulum with the default preset, Reacher with the
+/// reference preset (its ET discards episodes at the actors).
+fn two_actors(mode: Mode, task: &str, transports: [&str; 2]) {
+    let (config, extra) = match task {
+        "pendulum" => ("deploy/configs/pendulum.toml", vec!["service.listen=\"127.0.0.1:0\""]),
+        "reacher" => ("deploy/configs/reacher.toml", vec!["preset=reference"]),
+        other => panic!("no test setting for {other}"),
+    };
+    let (status, summaries) = run_actors(mode, config, 12, &extra, &transports);
     // The check ran at the actors: every discard is theirs and none reached D_A (checked above).
     let discarded: u64 = summaries.iter().map(|s| u(s, "discarded")).sum();
     assert_eq!(discarded, u(&status, "episodes_discarded"));
 }
 
+/// Each transport alone and both mixed, on both tasks, in both modes.
+macro_rules! two_actor_tests {
+    ($($name:ident: $mode:ident, $task:literal, [$a:literal, $b:literal];)*) => {
+        $(
+            #[test]
+            fn $name() {
+                two_actors(Mode::$mode, $task, [$a, $b]);
+            }
+        )*
+    };
+}
+
+two_actor_tests! {
+    processes_pendulum_grpc_and_shm: Processes, "pendulum", ["grpc", "shm"];
+    processes_pendulum_two_shm: Processes, "pendulum", ["shm", "shm"];
+    processes_pendulum_two_grpc: Processes, "pendulum", ["grpc", "grpc"];
+    processes_reacher_grpc_and_shm: Processes, "reacher", ["grpc", "shm"];
+    processes_reacher_two_shm: Processes, "reacher", ["shm", "shm"];
+    processes_reacher_two_grpc: Processes, "reacher", ["grpc", "grpc"];
+    in_process_pendulum_grpc_and_shm: InProcess, "pendulum", ["grpc", "shm"];
+    in_process_pendulum_two_shm: InProcess, "pendulum", ["shm", "shm"];
+    in_process_pendulum_two_grpc: InProcess, "pendulum", ["grpc", "grpc"];
+    in_process_reacher_grpc_and_shm: InProcess, "reacher", ["grpc", "shm"];
+    in_process_reacher_two_shm: InProcess, "reacher", ["shm", "shm"];
+    in_process_reacher_two_grpc: InProcess, "reacher", ["grpc", "grpc"];
+}
+
 #[test]
 fn lockstep_actor_has_no_policy_lag() {
-    let (status, _) = run_actors("deploy/configs/pendulum.toml", 8, &["service.lockstep=true"], &["grpc"]);
+    let (status, _) = run_actors(Mode::Processes, "deploy/configs/pendulum.toml", 8, &["service.lockstep=true"], &["grpc"]);
     assert_eq!(u(&status, "max_lag"), 0, "{status}");
 }
 

@@ -1,0 +1,149 @@
+//! Rollout delivery over iceoryx2 shared memory and over gRPC on loopback, through the real
+//! transports on both sides: the actor's `ShmTransport` / `GrpcTransport` ship an episode, the
+//! learner's service (its shm thread or its tonic server) decodes, validates and stores it in
+//! D_A. Delivery ends when the rollout is in D_A. Both transports carry the same payloads, in the
+//! same run, into the same learner.
+//!
+//! Run: `cargo bench -p awet-learner --bench transport` (after `deploy/setup.sh`). Prints one
+//! JSON line per payload and transport:
+//! - latency: one rollout at a time, from `ship` to stored (p50, p90, p99, µs);
+//! - throughput: rollouts shipped back to back by one actor until all are stored.
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use awet_actor::grpc::{register, spawn_weights, GrpcTransport};
+use awet_actor::shm::ShmTransport;
+use awet_actor::transport::{Shipment, Transport};
+use awet_common::rollout::Episode;
+use awet_common::tasks::{AnyEnv, Env, TaskName};
+use awet_learner::agent::Agent;
+use awet_learner::config::Config;
+use awet_learner::service::{register_reply, Service};
+use rand::{Rng, SeedableRng};
+use serde::Serialize;
+
+/// (task, steps per rollout, latency samples, throughput rollouts)
+const CASES: [(TaskName, usize, usize, usize); 3] =
+    [(TaskName::Reacher, 50, 1000, 3000), (TaskName::Pusher, 50, 1000, 3000), (TaskName::Pusher, 1000, 200, 500)];
+
+#[derive(Debug, Serialize)]
+struct Row {
+    task: String,
+    steps: usize,
+    /// f32 values of one rollout's obs, actions, rewards and next obs, as bytes.
+    payload_bytes: usize,
+    transport: &'static str,
+    latency_us_p50: f64,
+    latency_us_p90: f64,
+    latency_us_p99: f64,
+    rollouts_per_s: f64,
+    mib_per_s: f64,
+}
+
+fn episode(rng: &mut impl Rng, steps: usize, obs_dim: usize, act_dim: usize) -> Episode {
+    let mut v = |n: usize, r: f64| (0..n).map(|_| rng.random_range(-r..r)).collect::<Vec<f64>>();
+    Episode {
+        steps,
+        obs: v(steps * obs_dim, 2.0),
+        act: v(steps * act_dim, 1.0),
+        rew: v(steps, 1.0),
+        next_obs: v(steps * obs_dim, 2.0),
+        episode_return: -1.0,
+        dtw: Some(0.5),
+        kept: true,
+        failed: false,
+    }
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+}
+
+/// Ships `n` rollouts one at a time, each after the last is stored: seconds per delivery.
+fn latencies(service: &Service, t: &mut dyn Transport, actor_id: u32, ep: &Episode, next: &mut u64, n: usize) -> Vec<f64> {
+    let mut out = Vec::with_capacity(n);
+    for _ in 0..n {
+        let before = service.shared.wait_until_kept(0, Duration::ZERO);
+        let start = Instant::now();
+        ship(t, actor_id, ep, next);
+        let after = service.shared.wait_until_kept(before + 1, Duration::from_secs(30));
+        assert_eq!(after, before + 1, "a rollout was not stored within 30 s");
+        out.push(start.elapsed().as_secs_f64());
+    }
+    out
+}
+
+/// Ships `n` rollouts back to back; seconds until all are stored.
+fn throughput(service: &Service, t: &mut dyn Transport, actor_id: u32, ep: &Episode, next: &mut u64, n: usize) -> f64 {
+    let before = service.shared.wait_until_kept(0, Duration::ZERO);
+    let start = Instant::now();
+    for _ in 0..n {
+        ship(t, actor_id, ep, next);
+    }
+    let after = service.shared.wait_until_kept(before + n as u64, Duration::from_secs(120));
+    assert_eq!(after, before + n as u64, "rollouts were not stored within 120 s");
+    start.elapsed().as_secs_f64()
+}
+
+fn ship(t: &mut dyn Transport, actor_id: u32, ep: &Episode, next: &mut u64) {
+    let s = Shipment { actor_id, episode: *next, episode_seed: *next, policy_version: 0, discarded_since_last: 0, data: ep };
+    *next += 1;
+    if let Err(e) = t.ship(&s) {
+        panic!("actor {actor_id}: {e}");
+    }
+}
+
+fn main() {
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().expect("tokio runtime");
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    for (task, steps, n_lat, n_tp) in CASES {
+        let env = AnyEnv::new(task).unwrap_or_else(|e| panic!("{task}: {e} (run deploy/setup.sh)"));
+        let (obs_dim, act_dim) = (env.spec().obs_dim, env.spec().act_dim());
+        let overrides = [
+            "actors.local=0".to_owned(),
+            "service.listen=\"127.0.0.1:0\"".to_owned(),
+            format!("online.episode_steps={steps}"),
+            // No trainer runs here: nothing holds the actors back.
+            "service.max_ahead_steps=1000000000".to_owned(),
+            "online.episodes=1000000".to_owned(),
+        ];
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("../deploy/configs/{task}.toml"));
+        let cfg = Config::load(&path, &overrides).unwrap_or_else(|e| panic!("{e}"));
+        let mut service = Service::start(&cfg, obs_dim, act_dim, Instant::now()).unwrap_or_else(|e| panic!("{e}"));
+        let policy = Agent::new(&cfg, obs_dim, act_dim).policy();
+        service.open(&policy, register_reply(&cfg, obs_dim, act_dim, service.bound.port()));
+        let url = format!("http://{}", service.bound);
+        let ep = episode(&mut rng, steps, obs_dim, act_dim);
+        let payload_bytes = 4 * (ep.obs.len() + ep.act.len() + ep.rew.len() + ep.next_obs.len());
+        for (actor_id, name) in [(0u32, "shm"), (1u32, "grpc")] {
+            let patience = Duration::from_secs(10);
+            let (_, reply) = rt.block_on(register(&url, actor_id, name, patience)).unwrap_or_else(|e| panic!("{e}"));
+            let mut transport: Box<dyn Transport> = if name == "shm" {
+                Box::new(ShmTransport::open(&reply, patience).unwrap_or_else(|e| panic!("{e}")))
+            } else {
+                let feed = spawn_weights(rt.handle(), url.clone(), actor_id, obs_dim, act_dim, patience);
+                Box::new(GrpcTransport::new(rt.handle().clone(), &url, actor_id, feed, patience))
+            };
+            let mut next = 0u64;
+            // Warm-up: connections made, buffers allocated.
+            latencies(&service, transport.as_mut(), actor_id, &ep, &mut next, 50);
+            let mut lat = latencies(&service, transport.as_mut(), actor_id, &ep, &mut next, n_lat);
+            lat.sort_by(f64::total_cmp);
+            let secs = throughput(&service, transport.as_mut(), actor_id, &ep, &mut next, n_tp);
+            let row = Row {
+                task: task.to_string(),
+                steps,
+                payload_bytes,
+                transport: name,
+                latency_us_p50: 1e6 * percentile(&lat, 0.5),
+                latency_us_p90: 1e6 * percentile(&lat, 0.9),
+                latency_us_p99: 1e6 * percentile(&lat, 0.99),
+                rollouts_per_s: n_tp as f64 / secs,
+                mib_per_s: (n_tp * payload_bytes) as f64 / secs / (1024.0 * 1024.0),
+            };
+            println!("{}", serde_json::to_string(&row).unwrap_or_default());
+        }
+        service.stop();
+    }
+}

@@ -1,0 +1,72 @@
+//! The same learner and actors as [`crate::procs`], as threads of the test process:
+//! `awet_learner::service::run` and `awet_actor::run::join`, with the real gRPC server, shared
+//! memory and MuJoCo.
+
+use std::path::Path;
+use std::sync::mpsc;
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use awet_actor::run::{join, Kind, Summary};
+use awet_learner::config::Config;
+use awet_learner::service;
+use awet_learner::trainer::Report;
+
+/// A learner running on its own thread.
+#[derive(Debug)]
+pub struct Learner {
+    pub url: String,
+    thread: JoinHandle<Result<Report, String>>,
+}
+
+impl Learner {
+    /// Waits for the run to end.
+    pub fn finish(self) -> Result<Report, String> {
+        self.thread.join().unwrap_or_else(|_| Err("the learner thread panicked".into()))
+    }
+}
+
+/// Starts a learner service on a free port with `overrides` (config paths from the repository
+/// root); returns once it serves.
+pub fn learner(config: &str, run_dir: &Path, overrides: &[&str]) -> Learner {
+    let root = crate::repo_root();
+    let path = root.join(config);
+    let probe = Config::load(&path, &[]).unwrap_or_else(|e| panic!("{e}"));
+    let demos = root.join(&probe.demos.path);
+    let mut all = vec!["actors.local=0".to_owned(), "service.listen=\"127.0.0.1:0\"".to_owned(), format!("demos.path=\"{}\"", demos.display())];
+    all.extend(overrides.iter().map(|s| s.to_string()));
+    let cfg = Config::load(&path, &all).unwrap_or_else(|e| panic!("{e}"));
+    let (tx, rx) = mpsc::channel::<String>();
+    let run_dir = run_dir.to_owned();
+    let thread = std::thread::Builder::new()
+        .name("learner".into())
+        .spawn(move || {
+            let mut log = |line: &str| {
+                eprintln!("learner: {line}");
+                let _ = tx.send(line.to_owned());
+            };
+            service::run(&cfg, &run_dir, &mut log).map_err(|e| e.to_string())
+        })
+        .expect("learner thread");
+    let url = loop {
+        let line = rx.recv_timeout(Duration::from_secs(120)).unwrap_or_else(|e| panic!("the learner did not start serving: {e}"));
+        if let Some(rest) = line.strip_prefix("serving on ") {
+            break format!("http://{}", rest.split_whitespace().next().unwrap_or_default());
+        }
+    };
+    Learner { url, thread }
+}
+
+/// Starts an actor on its own thread; it runs until the learner finishes.
+pub fn actor(id: u32, url: &str, transport: &str) -> JoinHandle<Result<Summary, String>> {
+    let kind = match transport {
+        "shm" => Kind::Shm,
+        "grpc" => Kind::Grpc,
+        other => panic!("unknown transport {other}"),
+    };
+    let url = url.to_owned();
+    std::thread::Builder::new()
+        .name(format!("actor {id}"))
+        .spawn(move || join(&url, id, kind, None, Duration::from_secs(120), &mut |line| eprintln!("actor {id}: {line}")))
+        .expect("actor thread")
+}
