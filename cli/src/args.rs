@@ -29,6 +29,8 @@ pub enum Command {
     },
     /// What a running learner is doing (phase, episodes, updates, actors, lag).
     Status(StatusArgs),
+    /// Run a plan of training runs (resumable: finished runs are in the ledger and skipped).
+    Experiment(ExperimentArgs),
     /// Benchmarks (figures for the docs; nothing here is a test).
     Bench {
         #[command(subcommand)]
@@ -156,4 +158,23 @@ pub struct StatusArgs {
     /// Print one JSON object instead of a table.
     #[arg(long)]
     pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct ExperimentArgs {
+    /// The plan (TOML: [[setting]] tables with name, config, set, seeds, grid).
+    #[arg(long)]
+    pub plan: PathBuf,
+    /// Runs at a time.
+    #[arg(long, default_value_t = 1)]
+    pub jobs: usize,
+    /// The ledger: one JSON line per finished run.
+    #[arg(long, default_value = "results/ledger.jsonl")]
+    pub ledger: PathBuf,
+    /// Where run directories go (one per run, named by its config hash).
+    #[arg(long, default_value = "results/runs")]
+    pub runs_dir: PathBuf,
+    /// List what would run, run nothing.
+    #[arg(long)]
+    pub dry_run: bool,
 }

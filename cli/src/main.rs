@@ -13,6 +13,7 @@
 mod args;
 mod bench;
 mod commands;
+mod experiment;
 mod status;
 
 use std::process::ExitCode;
@@ -29,6 +30,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Env { command: EnvCommand::Replay(a) } => commands::replay(a),
         Command::Eval(a) => commands::eval(a),
+        Command::Experiment(a) => experiment::run(a),
         Command::Demos { command: DemosCommand::Record(a) } => commands::record(a),
         Command::Demos { command: DemosCommand::Check(a) } => commands::check(a),
         Command::Status(a) => status::status(a),

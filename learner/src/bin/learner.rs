@@ -1,4 +1,4 @@
-//! `learner --config FILE [--run-dir DIR] [--listen ADDR] [--set key=value]...`: the
+//! `learner --config FILE [--run-dir DIR] [--listen ADDR] [--set key=value]... [--print-config]`: the
 //! single-process trainer (config `[actors] local = 1`) or the distributed service that actor
 //! processes join (`local = 0`). Thin: parse, load and validate the config, run, map the error
 //! to an exit code (64 for bad usage or config).
@@ -27,6 +27,9 @@ struct Cli {
     /// The service's listen address (overrides service.listen).
     #[arg(long)]
     listen: Option<String>,
+    /// Print the config as resolved (file, overrides, defaults) and exit, without running.
+    #[arg(long)]
+    print_config: bool,
 }
 
 fn main() -> ExitCode {
@@ -45,6 +48,10 @@ fn main() -> ExitCode {
             return ExitCode::from(64);
         }
     };
+    if cli.print_config {
+        print!("{}", toml::to_string_pretty(&cfg).unwrap_or_default());
+        return ExitCode::SUCCESS;
+    }
     let run_dir = cli.run_dir.unwrap_or_else(|| service::default_run_dir(&cfg));
     let mut log = |line: &str| eprintln!("learner: {line}");
     let result = if cfg.actors.local == 1 { trainer::run(&cfg, &run_dir, &mut log) } else { service::run(&cfg, &run_dir, &mut log) };

@@ -1,0 +1,302 @@
+//! `awet experiment --plan FILE [--jobs N]`: runs every setting of a plan with the `learner`
+//! binary and appends one record per finished run to a ledger. Rerunning a plan skips the runs
+//! the ledger already holds, so a plan can be stopped and resumed at any time; at most the runs
+//! in flight are lost.
+//!
+//! A plan is TOML; each `[[setting]]` expands to the product of its `grid` values and `seeds`:
+//!
+//! ```toml
+//! [[setting]]
+//! name = "pendulum"                          # a label for the ledger
+//! config = "deploy/configs/pendulum.toml"
+//! set = ["online.episodes=300"]              # overrides every run of it takes
+//! seeds = [0, 1, 2]
+//! grid = { "awet.enabled" = [true, false] }  # optional: dotted key → values
+//! ```
+//!
+//! A run is identified by the SHA-256 of its resolved config (`learner --print-config`): the
+//! same setting from another plan is the same run. Its run directory is `RUNS/<hash>`.
+
+use std::collections::{BTreeMap, HashSet, VecDeque};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::sync::Mutex;
+use std::time::SystemTime;
+
+use anyhow::{anyhow, Context};
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+use crate::args::ExperimentArgs;
+use crate::{usage, Failure};
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Plan {
+    setting: Vec<Setting>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Setting {
+    name: String,
+    config: PathBuf,
+    #[serde(default)]
+    set: Vec<String>,
+    seeds: Vec<u64>,
+    #[serde(default)]
+    grid: BTreeMap<String, Vec<toml::Value>>,
+}
+
+/// One run of a plan.
+#[derive(Debug, Clone, PartialEq)]
+struct Run {
+    name: String,
+    config: PathBuf,
+    overrides: Vec<String>,
+    seed: u64,
+}
+
+/// One ledger line: a finished run and its final §7 evaluation.
+#[derive(Debug, Serialize, Deserialize)]
+pub struct Record {
+    pub hash: String,
+    pub name: String,
+    pub config: String,
+    pub overrides: Vec<String>,
+    pub seed: u64,
+    pub task: String,
+    pub preset: String,
+    pub awet: bool,
+    /// Kept episodes (the budget).
+    pub episodes: u64,
+    pub success_rate: f64,
+    pub mean_return: f64,
+    pub eval_episodes: u64,
+    pub wall_seconds: f64,
+    pub run_dir: String,
+    /// Seconds since the Unix epoch when the run finished.
+    pub finished_at: u64,
+    pub machine: String,
+}
+
+/// The runs of a plan, in order: settings, then grid points, then seeds.
+fn expand(plan: &Plan) -> Vec<Run> {
+    let mut runs = Vec::new();
+    for s in &plan.setting {
+        let mut points: Vec<Vec<String>> = vec![Vec::new()];
+        for (key, values) in &s.grid {
+            points = points.iter().flat_map(|p| values.iter().map(move |v| [p.clone(), vec![format!("{key}={v}")]].concat())).collect();
+        }
+        for point in &points {
+            for &seed in &s.seeds {
+                let label = if point.is_empty() { String::new() } else { format!("/{}", point.join(",")) };
+                let mut overrides = s.set.clone();
+                overrides.extend(point.iter().cloned());
+                overrides.push(format!("seed={seed}"));
+                runs.push(Run { name: format!("{}{label}/seed{seed}", s.name), config: s.config.clone(), overrides, seed });
+            }
+        }
+    }
+    runs
+}
+
+fn load_plan(path: &Path) -> Result<Plan, Failure> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("plan {}", path.display())).map_err(usage)?;
+    let plan: Plan = toml::from_str(&text).map_err(|e| usage(anyhow!("plan {}: {}", path.display(), e.to_string().trim())))?;
+    if let Some(s) = plan.setting.iter().find(|s| s.seeds.is_empty()) {
+        return Err(usage(anyhow!("plan {}: setting '{}' has no seeds", path.display(), s.name)));
+    }
+    if let Some((s, k)) = plan.setting.iter().find_map(|s| s.grid.iter().find(|(_, v)| v.is_empty()).map(|(k, _)| (s, k))) {
+        return Err(usage(anyhow!("plan {}: setting '{}': grid key {k} has no values", path.display(), s.name)));
+    }
+    Ok(plan)
+}
+
+fn learner_bin() -> PathBuf {
+    let exe = std::env::current_exe().unwrap_or_default();
+    exe.parent().map(|d| d.join("learner")).unwrap_or_else(|| PathBuf::from("learner"))
+}
+
+fn learner_cmd(run: &Run) -> Command {
+    let mut cmd = Command::new(learner_bin());
+    cmd.arg("--config").arg(&run.config);
+    for o in &run.overrides {
+        cmd.arg("--set").arg(o);
+    }
+    cmd
+}
+
+/// The run's identity: SHA-256 (first 16 hex digits) of its resolved config.
+fn run_hash(run: &Run) -> Result<String, Failure> {
+    let out = learner_cmd(run).arg("--print-config").stderr(Stdio::piped()).output().with_context(|| format!("starting {}", learner_bin().display()))?;
+    if !out.status.success() {
+        return Err(usage(anyhow!("{}: {}", run.name, String::from_utf8_lossy(&out.stderr).trim())));
+    }
+    let digest = Sha256::digest(&out.stdout);
+    Ok(digest.iter().take(8).map(|b| format!("{b:02x}")).collect())
+}
+
+/// The hashes the ledger already holds (a missing ledger holds none; a torn last line, left by
+/// a crash mid-write, is ignored).
+fn finished(ledger: &Path) -> Result<HashSet<String>, Failure> {
+    let text = match std::fs::read_to_string(ledger) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(HashSet::new()),
+        Err(e) => return Err(anyhow!("ledger {}: {e}", ledger.display()).into()),
+    };
+    Ok(text.lines().filter_map(|l| serde_json::from_str::<Record>(l).ok()).map(|r| r.hash).collect())
+}
+
+fn machine() -> String {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|t| t.lines().find(|l| l.starts_with("model name")).and_then(|l| l.split(':').nth(1)).map(|s| s.trim().to_owned()))
+        .unwrap_or_else(|| "unknown CPU".into());
+    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
+    format!("{cpu}, {cores} cores")
+}
+
+/// Runs one learner into `run_dir`; its log goes to `run_dir/learner.log`.
+fn execute(run: &Run, hash: &str, run_dir: &Path) -> anyhow::Result<Record> {
+    std::fs::create_dir_all(run_dir).with_context(|| format!("run directory {}", run_dir.display()))?;
+    let log = std::fs::File::create(run_dir.join("learner.log")).context("learner.log")?;
+    let status = learner_cmd(run).arg("--run-dir").arg(run_dir).stdout(Stdio::null()).stderr(log).status().context("starting the learner")?;
+    if !status.success() {
+        return Err(anyhow!("the learner failed ({status}); see {}", run_dir.join("learner.log").display()));
+    }
+    let text = std::fs::read_to_string(run_dir.join("report.json")).context("report.json")?;
+    let r: serde_json::Value = serde_json::from_str(&text).context("report.json")?;
+    let f = |k: &str| r[k].as_f64().ok_or_else(|| anyhow!("report.json has no {k}"));
+    Ok(Record {
+        hash: hash.to_owned(),
+        name: run.name.clone(),
+        config: run.config.display().to_string(),
+        overrides: run.overrides.clone(),
+        seed: run.seed,
+        task: r["task"].as_str().unwrap_or_default().to_owned(),
+        preset: r["preset"].as_str().unwrap_or_default().to_owned(),
+        awet: r["awet"].as_bool().unwrap_or_default(),
+        episodes: f("episodes")? as u64,
+        success_rate: f("success_rate")?,
+        mean_return: f("mean_return")?,
+        eval_episodes: f("eval_episodes")? as u64,
+        wall_seconds: f("wall_seconds")?,
+        run_dir: run_dir.display().to_string(),
+        finished_at: SystemTime::now().duration_since(SystemTime::UNIX_EPOCH).map_or(0, |d| d.as_secs()),
+        machine: machine(),
+    })
+}
+
+/// Appends one line and syncs it, so a finished run survives a crash right after.
+fn append(ledger: &Path, rec: &Record) -> anyhow::Result<()> {
+    if let Some(dir) = ledger.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)?;
+    }
+    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(ledger).with_context(|| format!("ledger {}", ledger.display()))?;
+    writeln!(f, "{}", serde_json::to_string(rec)?)?;
+    f.sync_data()?;
+    Ok(())
+}
+
+pub fn run(a: ExperimentArgs) -> Result<(), Failure> {
+    if a.jobs == 0 {
+        return Err(usage(anyhow!("--jobs must be at least 1")));
+    }
+    let plan = load_plan(&a.plan)?;
+    let runs = expand(&plan);
+    let done = finished(&a.ledger)?;
+    let mut todo = VecDeque::new();
+    for run in runs.iter() {
+        let hash = run_hash(run)?;
+        if !done.contains(&hash) && !todo.iter().any(|(_, h): &(Run, String)| *h == hash) {
+            todo.push_back((run.clone(), hash));
+        }
+    }
+    println!("plan {}: {} runs, {} in the ledger {} already, {} to run, {} at a time", a.plan.display(), runs.len(), runs.len() - todo.len(), a.ledger.display(), todo.len(), a.jobs);
+    if a.dry_run {
+        for (run, hash) in &todo {
+            println!("would run {hash} {}", run.name);
+        }
+        return Ok(());
+    }
+    let total = todo.len();
+    let queue = Mutex::new(todo);
+    let failures = Mutex::new(Vec::new());
+    let finished_count = Mutex::new(0usize);
+    std::thread::scope(|scope| {
+        for _ in 0..a.jobs.min(total.max(1)) {
+            scope.spawn(|| {
+                loop {
+                    let Some((run, hash)) = queue.lock().unwrap_or_else(|p| p.into_inner()).pop_front() else { return };
+                    let run_dir = a.runs_dir.join(&hash);
+                    println!("start {hash} {}", run.name);
+                    let result = execute(&run, &hash, &run_dir).and_then(|rec| append(&a.ledger, &rec).map(|()| rec));
+                    let mut n = finished_count.lock().unwrap_or_else(|p| p.into_inner());
+                    *n += 1;
+                    match result {
+                        Ok(rec) => println!(
+                            "[{n}/{total}] done {hash} {}: success {:.0}%, return {:.2}, {} episodes, {:.0} s",
+                            rec.name,
+                            100.0 * rec.success_rate,
+                            rec.mean_return,
+                            rec.episodes,
+                            rec.wall_seconds
+                        ),
+                        Err(e) => {
+                            println!("[{n}/{total}] FAILED {hash} {}: {e:#}", run.name);
+                            failures.lock().unwrap_or_else(|p| p.into_inner()).push(run.name.clone());
+                        }
+                    }
+                }
+            });
+        }
+    });
+    let failures = failures.into_inner().unwrap_or_default();
+    if failures.is_empty() {
+        Ok(())
+    } else {
+        Err(anyhow!("{} of {total} runs failed: {}", failures.len(), failures.join(", ")).into())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Grid points times seeds, in order, with the overrides each run takes.
+    #[test]
+    fn plans_expand_to_the_product_of_grid_and_seeds() {
+        let plan: Plan = toml::from_str(
+            r#"
+            [[setting]]
+            name = "p"
+            config = "c.toml"
+            set = ["online.episodes=3"]
+            seeds = [0, 1]
+            grid = { "awet.enabled" = [true, false], preset = ["paper"] }
+            "#,
+        )
+        .expect("plan");
+        let runs = expand(&plan);
+        let names: Vec<&str> = runs.iter().map(|r| r.name.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "p/awet.enabled=true,preset=\"paper\"/seed0",
+                "p/awet.enabled=true,preset=\"paper\"/seed1",
+                "p/awet.enabled=false,preset=\"paper\"/seed0",
+                "p/awet.enabled=false,preset=\"paper\"/seed1",
+            ]
+        );
+        assert_eq!(runs[3].overrides, ["online.episodes=3", "awet.enabled=false", "preset=\"paper\"", "seed=1"]);
+    }
+
+    /// Unknown fields are refused, naming the field.
+    #[test]
+    fn unknown_plan_fields_are_refused() {
+        let e = toml::from_str::<Plan>("[[setting]]\nname = \"p\"\nconfig = \"c\"\nseeds = [0]\nsead = 1\n").err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.contains("sead"), "{e}");
+    }
+}
