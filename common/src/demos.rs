@@ -25,6 +25,7 @@
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use crate::eval::judge;
 use crate::npy::{read_npz, write_npz, Array, Data};
@@ -124,10 +125,19 @@ impl DemoSet {
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).map_err(|e| err(format!("cannot create its folder: {e}")))?;
         }
-        let tmp = path.with_extension("npz.partial");
-        let file = File::create(&tmp).map_err(|e| err(format!("cannot create: {e}")))?;
-        write_npz(BufWriter::new(file), &arrays).map_err(|e| err(format!("cannot write: {e}")))?;
-        std::fs::rename(&tmp, path).map_err(|e| err(format!("cannot rename into place: {e}")))
+        // A temp file of this writer's own, renamed into place: writers that race (two runs
+        // recording the same missing file) each put a whole file there, and readers never see
+        // a partial one.
+        static WRITERS: AtomicU64 = AtomicU64::new(0);
+        let tmp = path.with_extension(format!("npz.{}-{}.partial", std::process::id(), WRITERS.fetch_add(1, Ordering::Relaxed)));
+        let written = File::create(&tmp)
+            .map_err(|e| err(format!("cannot create {}: {e}", tmp.display())))
+            .and_then(|file| write_npz(BufWriter::new(file), &arrays).map_err(|e| err(format!("cannot write: {e}"))))
+            .and_then(|()| std::fs::rename(&tmp, path).map_err(|e| err(format!("cannot rename into place: {e}"))));
+        if written.is_err() {
+            let _ = std::fs::remove_file(&tmp);
+        }
+        written
     }
 
     /// Loads and validates a demo file; with `task`, the file must be for that task.
