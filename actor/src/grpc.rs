@@ -8,7 +8,7 @@ use std::time::Duration;
 use awet_proto::v1 as pb;
 use awet_proto::v1::learner_client::LearnerClient;
 use tokio::runtime::Handle;
-use tokio::sync::mpsc;
+use tokio::sync::{mpsc, Notify};
 use tonic::transport::{Channel, Endpoint};
 
 use crate::transport::{rollout_to_wire, weights_from_wire, Flow, Shipment, Transport, Weights};
@@ -18,7 +18,10 @@ pub const MAX_MESSAGE: usize = 16 * 1024 * 1024;
 
 /// Connects to `url`, retrying with backoff (0.1 s doubling to 2 s) for up to `patience`.
 pub async fn connect(url: &str, patience: Duration) -> Result<LearnerClient<Channel>, String> {
-    let endpoint = Endpoint::from_shared(url.to_owned()).map_err(|e| format!("learner URL {url}: {e}"))?.connect_timeout(Duration::from_secs(2));
+    let endpoint = Endpoint::from_shared(url.to_owned()).map_err(|e| format!("learner URL {url}: {e}"))?.connect_timeout(Duration::from_secs(2))
+        // A connection that stops answering pings is dropped, so a subscription cannot hang on it.
+        .http2_keep_alive_interval(Duration::from_secs(10))
+        .keep_alive_timeout(Duration::from_secs(20));
     let start = tokio::time::Instant::now();
     let mut wait = Duration::from_millis(100);
     loop {
@@ -49,45 +52,70 @@ pub async fn register(url: &str, actor_id: u32, transport: &str, patience: Durat
     }
 }
 
+/// How long the subscription may stay silent while the learner's acks report newer versions
+/// before it is renewed.
+const SILENCE: Duration = Duration::from_secs(5);
+
 /// The newest weights the subscription task has seen.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 struct Latest {
     weights: Option<Weights>,
     fresh: bool,
     error: Option<String>,
+    /// When the subscription last delivered (or was last renewed).
+    heard: std::time::Instant,
 }
 
-/// Keeps a weights subscription open (reconnecting) and stores the newest version.
+/// Keeps a weights subscription open (reconnecting) and stores the newest version. The
+/// subscription is renewed when it ends or fails (each reason logged through `poll`), and when
+/// the learner's acks show it has fallen behind ([`WeightsFeed::learner_at`]).
 pub fn spawn_weights(handle: &Handle, url: String, actor_id: u32, obs_dim: usize, act_dim: usize, patience: Duration) -> WeightsFeed {
-    let latest = Arc::new(Mutex::new(Latest::default()));
-    let shared = latest.clone();
+    let latest = Arc::new(Mutex::new(Latest { weights: None, fresh: false, error: None, heard: std::time::Instant::now() }));
+    let renew = Arc::new(Notify::new());
+    let (shared, kick) = (latest.clone(), renew.clone());
     handle.spawn(async move {
         loop {
-            let Ok(mut client) = connect(&url, patience).await else {
-                lock(&shared).error = Some(format!("learner {url} unreachable"));
-                return;
+            let mut client = match connect(&url, patience).await {
+                Ok(c) => c,
+                Err(e) => {
+                    lock(&shared).error = Some(format!("weights subscription: {e}"));
+                    return;
+                }
             };
-            if let Ok(stream) = client.subscribe_weights(pb::WeightsRequest { actor_id }).await {
-                let mut stream = stream.into_inner();
-                while let Ok(Some(w)) = stream.message().await {
-                    match weights_from_wire(&w, obs_dim, act_dim) {
-                        Ok(w) => {
-                            let done = w.done;
-                            let mut l = lock(&shared);
-                            l.weights = Some(w);
-                            l.fresh = true;
-                            if done {
-                                return;
-                            }
+            let why = match client.subscribe_weights(pb::WeightsRequest { actor_id }).await {
+                Ok(stream) => {
+                    let mut stream = stream.into_inner();
+                    loop {
+                        let next = tokio::select! {
+                            m = stream.message() => m,
+                            () = kick.notified() => break "it fell behind the learner's acks".to_owned(),
+                        };
+                        match next {
+                            Ok(Some(w)) => match weights_from_wire(&w, obs_dim, act_dim) {
+                                Ok(w) => {
+                                    let done = w.done;
+                                    let mut l = lock(&shared);
+                                    l.weights = Some(w);
+                                    l.fresh = true;
+                                    l.heard = std::time::Instant::now();
+                                    if done {
+                                        return;
+                                    }
+                                }
+                                Err(e) => lock(&shared).error = Some(format!("weights v{} refused: {e}", w.version)),
+                            },
+                            Ok(None) => break "the learner ended it".to_owned(),
+                            Err(s) => break s.message().to_owned(),
                         }
-                        Err(e) => lock(&shared).error = Some(e),
                     }
                 }
-            }
+                Err(s) => format!("subscribing failed: {}", s.message()),
+            };
+            lock(&shared).error = Some(format!("weights subscription renewed: {why}"));
             tokio::time::sleep(Duration::from_millis(200)).await;
         }
     });
-    WeightsFeed { latest }
+    WeightsFeed { latest, renew }
 }
 
 fn lock(m: &Mutex<Latest>) -> std::sync::MutexGuard<'_, Latest> {
@@ -98,6 +126,7 @@ fn lock(m: &Mutex<Latest>) -> std::sync::MutexGuard<'_, Latest> {
 #[derive(Debug, Clone)]
 pub struct WeightsFeed {
     latest: Arc<Mutex<Latest>>,
+    renew: Arc<Notify>,
 }
 
 impl WeightsFeed {
@@ -112,6 +141,17 @@ impl WeightsFeed {
         }
         l.fresh = false;
         l.weights.clone()
+    }
+
+    /// The learner reports `version` as its newest policy: renew the subscription if it has
+    /// delivered nothing newer for [`SILENCE`].
+    pub fn learner_at(&self, version: u64) {
+        let mut l = lock(&self.latest);
+        let have = l.weights.as_ref().map_or(0, |w| w.version);
+        if version > have && l.heard.elapsed() > SILENCE {
+            l.heard = std::time::Instant::now();
+            self.renew.notify_one();
+        }
     }
 }
 
@@ -178,6 +218,9 @@ impl GrpcTransport {
                     Err(s) => Err(Some(s)),
                 }
             });
+            if let Ok(ack) = &result {
+                self.weights.learner_at(ack.policy_version);
+            }
             match result {
                 Ok(ack) if ack.done => return Ok(Flow::Done),
                 Ok(ack) if ack.accepted => return Ok(Flow::Continue),

@@ -492,9 +492,10 @@ impl Learner for LearnerService {
                     Some(pb::actor_message::Kind::Discarded(d)) => (0, shared.discarded(d.actor_id, d.count, d.last)),
                     None => (0, Err(Reject::Malformed { actor: 0, episode: 0, problem: "empty message".to_owned() })),
                 };
+                let policy_version = shared.lock().version;
                 let reply = match result {
-                    Ok(()) => Ok(pb::SubmitAck { episode, accepted: true, reason: String::new(), done: shared.is_done() }),
-                    Err(Reject::Done) => Ok(pb::SubmitAck { episode, accepted: false, reason: Reject::Done.to_string(), done: true }),
+                    Ok(()) => Ok(pb::SubmitAck { episode, accepted: true, reason: String::new(), done: shared.is_done(), policy_version }),
+                    Err(Reject::Done) => Ok(pb::SubmitAck { episode, accepted: false, reason: Reject::Done.to_string(), done: true, policy_version }),
                     Err(e) => Err(e.status()),
                 };
                 let stop = reply.is_err();

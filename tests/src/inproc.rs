@@ -20,10 +20,23 @@ pub struct Learner {
 }
 
 impl Learner {
-    /// Waits for the run to end.
-    pub fn finish(self) -> Result<Report, String> {
-        self.thread.join().unwrap_or_else(|_| Err("the learner thread panicked".into()))
+    /// Waits for the run to end, at most `limit` (then fails; the thread is left behind).
+    pub fn finish(self, limit: Duration) -> Result<Report, String> {
+        join_within(self.thread, limit, "the learner")
     }
+}
+
+/// Joins `thread` if it ends within `limit`; a thread still running then is an error, so a
+/// stalled run fails its test instead of hanging the suite.
+pub fn join_within<T>(thread: JoinHandle<Result<T, String>>, limit: Duration, what: &str) -> Result<T, String> {
+    let deadline = std::time::Instant::now() + limit;
+    while !thread.is_finished() {
+        if std::time::Instant::now() > deadline {
+            return Err(format!("{what} was still running after {:.0} s", limit.as_secs_f64()));
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    thread.join().unwrap_or_else(|_| Err(format!("{what} panicked")))
 }
 
 /// Starts a learner service on a free port with `overrides` (config paths from the repository

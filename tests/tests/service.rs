@@ -104,11 +104,11 @@ fn run_actors(mode: Mode, config: &str, budget: u64, extra: &[&str], transports:
         Mode::InProcess => {
             let l = inproc::learner(config, &run_dir, &refs(&o));
             let actors: Vec<_> = transports.iter().enumerate().map(|(i, t)| inproc::actor(i as u32, &l.url, t)).collect();
-            l.finish().unwrap_or_else(|e| panic!("learner failed: {e}"));
+            l.finish(LIMIT).unwrap_or_else(|e| panic!("learner failed: {e}"));
             actors
                 .into_iter()
                 .map(|a| {
-                    let s = a.join().expect("actor thread").unwrap_or_else(|e| panic!("actor failed: {e}"));
+                    let s = inproc::join_within(a, Duration::from_secs(30), "actor").unwrap_or_else(|e| panic!("actor failed: {e}"));
                     serde_json::to_value(&s).expect("summary")
                 })
                 .collect()
