@@ -133,7 +133,7 @@ impl Transport for ShmTransport {
                         });
                         at = end;
                     }
-                    let w = pb::PolicyWeights { version: h.version, updates: h.updates, layers, done: h.done != 0 };
+                    let w = pb::PolicyWeights { version: h.version, updates: h.updates, layers, done: h.done != 0, gaussian: h.gaussian != 0 };
                     match weights_from_wire(&w, self.obs_dim, self.act_dim) {
                         Ok(w) => {
                             self.done |= w.done;

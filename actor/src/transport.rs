@@ -59,10 +59,13 @@ pub fn weights_from_wire(w: &pb::PolicyWeights, obs_dim: usize, act_dim: usize) 
         layers.push(Dense { input: n_in, output: n_out, weight: l.weight.clone(), bias: l.bias.clone() });
         input = n_out;
     }
-    if layers.is_empty() || input != act_dim {
-        return Err(format!("weights v{}: the network does not map {obs_dim} observations to {act_dim} actions", w.version));
+    // A Gaussian (SAC) policy's last layer gives [mean, log σ].
+    let outputs = if w.gaussian { 2 * act_dim } else { act_dim };
+    if layers.is_empty() || input != outputs {
+        return Err(format!("weights v{}: the network does not map {obs_dim} observations to {outputs} outputs ({act_dim} actions)", w.version));
     }
-    Ok(Weights { version: w.version, policy: MlpPolicy::from_dense(layers), done: w.done })
+    let policy = MlpPolicy::from_dense(layers);
+    Ok(Weights { version: w.version, policy: if w.gaussian { policy.into_gaussian() } else { policy }, done: w.done })
 }
 
 /// A kept episode as a wire message.

@@ -1,6 +1,10 @@
 //! A trained policy as plain weights: the forward pass of the actor MLP (ReLU hidden layers,
 //! `tanh` output) in plain Rust, for rollouts and evaluation without the training framework,
 //! and its `.npz` file (`layer{i}_weight` `[in, out]`, `layer{i}_bias` `[out]`, float64).
+//!
+//! A SAC policy is *Gaussian*: its last layer gives `[mean, log σ]` (twice the action size), the
+//! deterministic action is `tanh(mean)` and [`MlpPolicy::sample`] draws `tanh(mean + σ ε)`.
+//! Its file holds one more array, `gaussian` (`|b1`, `[1]`, true).
 
 use std::fs::File;
 use std::io::BufWriter;
@@ -19,12 +23,17 @@ pub struct Dense {
     pub bias: Vec<f32>,
 }
 
-/// The deterministic policy μθ(s) ∈ [−1, 1]^act.
+/// The deterministic policy μθ(s) ∈ [−1, 1]^act, or SAC's tanh-Gaussian one.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MlpPolicy {
     pub layers: Vec<Dense>,
+    /// The last layer gives `[mean, log σ]`: see the module doc.
+    pub gaussian: bool,
     scratch: [Vec<f32>; 2],
 }
+
+/// SAC's bounds on log σ (as Stable-Baselines3's `LOG_STD_MIN` and `LOG_STD_MAX`).
+pub const LOG_STD_RANGE: (f64, f64) = (-20.0, 2.0);
 
 impl MlpPolicy {
     /// From `(weight shape [in, out], weight, bias)` per layer.
@@ -38,7 +47,13 @@ impl MlpPolicy {
 
     /// From checked layers (each `weight` holds `input × output` values).
     pub fn from_dense(layers: Vec<Dense>) -> Self {
-        MlpPolicy { layers, scratch: [Vec::new(), Vec::new()] }
+        MlpPolicy { layers, gaussian: false, scratch: [Vec::new(), Vec::new()] }
+    }
+
+    /// The same layers read as a Gaussian head (the last layer's output must be even).
+    pub fn into_gaussian(mut self) -> Self {
+        self.gaussian = true;
+        self
     }
 
     pub fn obs_dim(&self) -> usize {
@@ -46,11 +61,37 @@ impl MlpPolicy {
     }
 
     pub fn act_dim(&self) -> usize {
-        self.layers.last().map_or(0, |l| l.output)
+        let out = self.layers.last().map_or(0, |l| l.output);
+        if self.gaussian { out / 2 } else { out }
     }
 
-    /// μθ(obs), written into `out` (`[act_dim]`).
+    /// μθ(obs), written into `out` (`[act_dim]`): `tanh` of the output (of the mean, for a
+    /// Gaussian policy).
     pub fn forward(&mut self, obs: &[f64], out: &mut [f64]) {
+        self.head(obs);
+        for (o, &y) in out.iter_mut().zip(self.scratch[0].iter()) {
+            *o = (y as f64).tanh();
+        }
+    }
+
+    /// One action of a Gaussian policy, `tanh(mean + σ ε)` with `ε ~ N(0, I)` from `rng`;
+    /// a deterministic policy gives [`MlpPolicy::forward`].
+    pub fn sample(&mut self, obs: &[f64], rng: &mut impl rand::Rng, out: &mut [f64]) {
+        if !self.gaussian {
+            return self.forward(obs, out);
+        }
+        self.head(obs);
+        let n = out.len();
+        let (lo, hi) = LOG_STD_RANGE;
+        for (j, o) in out.iter_mut().enumerate() {
+            let (mean, log_std) = (self.scratch[0][j] as f64, (self.scratch[0][n + j] as f64).clamp(lo, hi));
+            let eps: f64 = rand_distr::Distribution::sample(&rand_distr::StandardNormal, rng);
+            *o = (mean + log_std.exp() * eps).tanh();
+        }
+    }
+
+    /// The last layer's output (before `tanh`), left in `scratch[0]`.
+    fn head(&mut self, obs: &[f64]) {
         let [a, b] = &mut self.scratch;
         a.clear();
         a.extend(obs.iter().map(|&v| v as f32));
@@ -71,9 +112,6 @@ impl MlpPolicy {
             }
             std::mem::swap(a, b);
         }
-        for (o, &y) in out.iter_mut().zip(a.iter()) {
-            *o = (y as f64).tanh();
-        }
     }
 
     /// Writes the policy as `.npz`.
@@ -84,6 +122,9 @@ impl MlpPolicy {
         for (l, (w, b)) in self.layers.iter().zip(&names) {
             arrays.push((w.as_str(), Array::f64(vec![l.input, l.output], l.weight.iter().map(|&v| v as f64).collect())));
             arrays.push((b.as_str(), Array::f64(vec![l.output], l.bias.iter().map(|&v| v as f64).collect())));
+        }
+        if self.gaussian {
+            arrays.push(("gaussian", Array::bool(vec![1], vec![true])));
         }
         let file = BufWriter::new(File::create(path)?);
         write_npz(file, &arrays).map_err(std::io::Error::other)
@@ -127,7 +168,19 @@ impl MlpPolicy {
         if layers.is_empty() {
             return Err(err("it holds no layers".into()));
         }
-        Ok(Self::from_layers(layers))
+        let gaussian = match members.iter().any(|(n, _)| n == "gaussian") {
+            false => false,
+            true => match get("gaussian")?.data {
+                Data::Bool(v) if v.len() == 1 => v[0],
+                _ => return Err(err("array 'gaussian' must hold one bool".into())),
+            },
+        };
+        let out = layers.last().map_or(0, |l| l.0[1]);
+        if gaussian && out % 2 != 0 {
+            return Err(err(format!("a Gaussian policy's last layer must give [mean, log σ], an even size, not {out}")));
+        }
+        let policy = Self::from_layers(layers);
+        Ok(if gaussian { policy.into_gaussian() } else { policy })
     }
 }
 
@@ -159,5 +212,30 @@ mod tests {
         let mut out2 = [0.0];
         q.forward(&[1.0, 2.0], &mut out2);
         assert_eq!(out, out2);
+        assert!(!q.gaussian);
+    }
+
+    /// A Gaussian head [mean, log σ]: one action; `forward` is tanh(mean); `sample` with a tiny σ
+    /// is that too, with a large σ it differs; the flag survives a save/load round trip.
+    #[test]
+    fn gaussian_head() {
+        use rand::SeedableRng;
+        let layers = |log_std: f32| vec![(vec![1, 2], vec![0.5, log_std], vec![0.0, 0.0])];
+        let mut p = MlpPolicy::from_layers(layers(-1e3)).into_gaussian();
+        assert_eq!(p.act_dim(), 1);
+        let (mut det, mut s) = ([0.0], [0.0]);
+        p.forward(&[1.0], &mut det);
+        assert!((det[0] - 0.5f64.tanh()).abs() < 1e-7);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        p.sample(&[1.0], &mut rng, &mut s);
+        assert!((s[0] - det[0]).abs() < 1e-6, "σ = e^-20 after the clamp: {s:?}");
+        let mut wide = MlpPolicy::from_layers(layers(1.0)).into_gaussian();
+        wide.sample(&[1.0], &mut rng, &mut s);
+        assert!((s[0] - det[0]).abs() > 1e-3);
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("policy.npz");
+        wide.save(&path).expect("save");
+        let q = MlpPolicy::load(&path).expect("load");
+        assert!(q.gaussian && q.act_dim() == 1);
     }
 }

@@ -1,5 +1,5 @@
 //! One training episode of the paper's loop (spec §3, steps 1–2): roll out μθ + N(0, σ) clipped
-//! to [−1, 1], and at T/2 steps run the early-termination check against the expert prefixes.
+//! to [−1, 1] (a Gaussian SAC policy samples itself instead), and at T/2 steps run the early-termination check against the expert prefixes.
 //! The single-process trainer and the actors both call [`roll_out`], so the two runtimes share
 //! one definition of an episode.
 
@@ -94,10 +94,15 @@ pub fn roll_out(
     for step in 0..spec.episode_steps {
         let start = out.obs.len();
         out.obs.extend_from_slice(env.observation());
-        policy.forward(&out.obs[start..start + obs_dim], &mut scratch.normalized);
-        for a in scratch.normalized.iter_mut() {
-            let eps = noise.as_ref().map_or(0.0, |n| n.sample(rng));
-            *a = (*a + eps).clamp(-1.0, 1.0);
+        if policy.gaussian {
+            // SAC explores by sampling its own policy; σ is not added.
+            policy.sample(&out.obs[start..start + obs_dim], rng, &mut scratch.normalized);
+        } else {
+            policy.forward(&out.obs[start..start + obs_dim], &mut scratch.normalized);
+            for a in scratch.normalized.iter_mut() {
+                let eps = noise.as_ref().map_or(0.0, |n| n.sample(rng));
+                *a = (*a + eps).clamp(-1.0, 1.0);
+            }
         }
         env_spec.scale_action(&scratch.normalized, &mut scratch.action);
         let Ok(o) = env.step(&scratch.action) else {

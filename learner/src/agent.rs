@@ -1,7 +1,16 @@
-//! The agent: TD3 or DDPG with AWET's offline stage and online losses (spec §2–§4). Plain TD3
-//! and DDPG are the same code with `awet.enabled = false` (no expert terms, no pre-training).
-//! DDPG (`algo = "ddpg"`) uses critic 1 alone wherever TD3 takes the minimum of its twins, no
-//! target smoothing and no policy delay.
+//! The agent: TD3, DDPG or SAC with AWET's offline stage and online losses (spec §2–§4). Plain
+//! TD3, DDPG and SAC are the same code with `awet.enabled = false` (no expert terms, no
+//! pre-training). DDPG (`algo = "ddpg"`) uses critic 1 alone wherever TD3 takes the minimum of
+//! its twins, no target smoothing and no policy delay.
+//!
+//! SAC (`algo = "sac"`; Haarnoja et al. 2018, "Soft Actor-Critic Algorithms and Applications")
+//! has TD3's twin critics but a tanh-Gaussian policy, no target actor, the entropy bonus in its
+//! target, and its actor, temperature and target critics updated every step. AWET's terms
+//! replace its objectives as they replace TD3's: the critic losses are eq. 11 (or the
+//! reference's) on the soft target; the actor loss is eq. 14 (or the reference's) with the
+//! policy's reparameterized sample ã in the Q terms, its mean action `tanh(m)` in the
+//! behaviour-cloning term, plus SAC's `α mean_{B_A} log π(ã|s)` weighted like the agent's Q term
+//! (1 in the paper preset, `1e-3 (1 − C_e)` in the reference one).
 //!
 //! [`Agent::update`] takes one agent batch and one expert batch and returns plain numbers;
 //! the loop that feeds it lives in [`crate::trainer`].
@@ -33,6 +42,8 @@ pub struct UpdateMetrics {
     /// Mean Q of the agent batch and of the expert batch (lowest-mean critic).
     pub q_agent: f64,
     pub q_expert: f64,
+    /// SAC's entropy temperature after this update.
+    pub alpha: Option<f64>,
 }
 
 /// Batch sizes of one online update: agent and expert rows.
@@ -61,6 +72,36 @@ pub struct Agent {
     updates: u64,
     rng: ChaCha8Rng,
     noise: Vec<f32>,
+    /// SAC's log α and its optimizer.
+    log_alpha: f64,
+    alpha_opt: ScalarAdam,
+}
+
+/// Adam on one scalar (SAC's log α), with PyTorch's defaults (β = 0.9, 0.999; ε = 1e-8).
+#[derive(Debug, Clone, Copy, Default)]
+struct ScalarAdam {
+    m: f64,
+    v: f64,
+    t: i32,
+}
+
+impl ScalarAdam {
+    /// The step to subtract for gradient `g`.
+    fn step(&mut self, lr: f64, g: f64) -> f64 {
+        self.t += 1;
+        self.m = 0.9 * self.m + 0.1 * g;
+        self.v = 0.999 * self.v + 0.001 * g * g;
+        let (m, v) = (self.m / (1.0 - 0.9f64.powi(self.t)), self.v / (1.0 - 0.999f64.powi(self.t)));
+        lr * m / (v.sqrt() + 1e-8)
+    }
+}
+
+/// The policy's actions on a batch: ã for the Q terms, the action for behaviour cloning, and
+/// SAC's `log π(ã|s)` (`None` for the deterministic policies, where both actions are μθ(s)).
+struct PolicyActions {
+    q: Tensor<2>,
+    bc: Tensor<2>,
+    log_prob: Option<Tensor<2>>,
 }
 
 impl std::fmt::Debug for Agent {
@@ -79,7 +120,9 @@ impl Agent {
         plain.seed(cfg.seed);
         let device = plain.clone().autodiff();
         let h = &cfg.network.hidden;
-        let actor = Actor::new(obs_dim, act_dim, h, &device);
+        // SAC's policy head gives [mean, log σ].
+        let heads = if cfg.algo == Algo::Sac { 2 } else { 1 };
+        let actor = Actor::new(obs_dim, heads * act_dim, h, &device);
         let critic1 = Critic::new(obs_dim, act_dim, h, &device);
         let critic2 = Critic::new(obs_dim, act_dim, h, &device);
         Agent {
@@ -100,12 +143,45 @@ impl Agent {
             updates: 0,
             rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x7d3_7a26e7),
             noise: Vec::new(),
+            log_alpha: cfg.online.sac_alpha.ln(),
+            alpha_opt: ScalarAdam::default(),
         }
     }
 
-    /// TD3's twin critics (and smoothing, and delay); DDPG has one critic.
+    /// Twin critics: TD3 and SAC; DDPG has one critic.
     fn twin(&self) -> bool {
-        self.cfg.algo == Algo::Td3
+        self.cfg.algo != Algo::Ddpg
+    }
+
+    fn sac(&self) -> bool {
+        self.cfg.algo == Algo::Sac
+    }
+
+    /// SAC's current entropy temperature α.
+    pub fn alpha(&self) -> f64 {
+        self.log_alpha.exp()
+    }
+
+    /// `rows × act` values from `N(0, std)` as a tensor on `device` (std 0: zeros).
+    fn normal(&mut self, rows: usize, std: f64, device: &Device) -> Tensor<2> {
+        self.noise.clear();
+        match Normal::new(0.0f32, std as f32) {
+            Ok(normal) => self.noise.extend((0..rows * self.act_dim).map(|_| normal.sample(&mut self.rng))),
+            Err(_) => self.noise.resize(rows * self.act_dim, 0.0),
+        }
+        matrix(&self.noise, rows, self.act_dim, device)
+    }
+
+    /// The trained policy's actions on `s` (see [`PolicyActions`]).
+    fn policy_actions(&mut self, s: Tensor<2>) -> PolicyActions {
+        if !self.sac() {
+            let mu = self.actor.forward(s);
+            return PolicyActions { q: mu.clone(), bc: mu, log_prob: None };
+        }
+        let rows = s.dims()[0];
+        let eps = self.normal(rows, 1.0, &self.device.clone());
+        let p = awet::tanh_gaussian(self.actor.mlp.forward(s), eps, self.act_dim);
+        PolicyActions { q: p.action, bc: p.mean_action, log_prob: Some(p.log_prob) }
     }
 
     /// `min_i Q_φi(s, a)` for TD3, `Q_φ1(s, a)` for DDPG.
@@ -134,7 +210,8 @@ impl Agent {
 
     /// The current policy as plain weights, for rollouts, evaluation and saving.
     pub fn policy(&self) -> MlpPolicy {
-        MlpPolicy::from_layers(self.actor.mlp.export())
+        let policy = MlpPolicy::from_layers(self.actor.mlp.export());
+        if self.sac() { policy.into_gaussian() } else { policy }
     }
 
     fn states(&self, b: &Batch, next: bool, device: &Device) -> Tensor<2> {
@@ -192,16 +269,16 @@ impl Agent {
         for step in 0..steps {
             expert.sample_into(rng, n, &mut batch);
             let (s, a) = (self.states(&batch, false, &self.device), self.actions(&batch, &self.device));
-            let mu = self.actor.forward(s.clone());
+            let pa = self.policy_actions(s.clone());
             let loss = match self.cfg.preset {
                 Preset::Paper => {
-                    let q = self.q_min(s, mu.clone());
-                    let l_bc = (mu - a).square().sum_dim(1).mean();
+                    let q = self.q_min(s, pa.q);
+                    let l_bc = (pa.bc - a).square().sum_dim(1).mean();
                     awet::actor_pretrain_loss_paper(q.mean(), l_bc, self.actor.mlp.l2(), c_l, lambda2)
                 }
                 Preset::Reference => {
-                    let q1 = self.critic1.forward(s, mu.clone()).mean();
-                    awet::actor_pretrain_loss_reference(q1, (mu - a).square().mean())
+                    let q1 = self.critic1.forward(s, pa.q).mean();
+                    awet::actor_pretrain_loss_reference(q1, (pa.bc - a).square().mean())
                 }
             };
             let mut grads = loss.backward();
@@ -231,17 +308,24 @@ impl Agent {
         // The target on B_A, on the plain device: no graph.
         let s2 = self.states(agent, true, &plain);
         let (r, done) = (matrix(&agent.rew, n_a, 1, &plain), matrix(&agent.done, n_a, 1, &plain));
-        let y = if twin {
-            self.noise.clear();
-            match Normal::new(0.0f32, on.target_noise as f32) {
-                Ok(normal) => self.noise.extend((0..n_a * self.act_dim).map(|_| normal.sample(&mut self.rng))),
-                Err(_) => self.noise.resize(n_a * self.act_dim, 0.0),
+        let y = match self.cfg.algo {
+            Algo::Td3 => {
+                let noise = self.normal(n_a, on.target_noise, &plain);
+                let a2 = awet::target_action(self.actor_target.forward(s2.clone()), noise, on.target_noise_clip);
+                awet::td3_target(r, done, self.critic1_target.forward(s2.clone(), a2.clone()), self.critic2_target.forward(s2, a2), on.gamma)
             }
-            let a2 = awet::target_action(self.actor_target.forward(s2.clone()), matrix(&self.noise, n_a, self.act_dim, &plain), on.target_noise_clip);
-            awet::td3_target(r, done, self.critic1_target.forward(s2.clone(), a2.clone()), self.critic2_target.forward(s2, a2), on.gamma)
-        } else {
-            let a2 = self.actor_target.forward(s2.clone());
-            awet::ddpg_target(r, done, self.critic1_target.forward(s2, a2), on.gamma)
+            Algo::Ddpg => {
+                let a2 = self.actor_target.forward(s2.clone());
+                awet::ddpg_target(r, done, self.critic1_target.forward(s2, a2), on.gamma)
+            }
+            Algo::Sac => {
+                // a' ~ π(·|s') from the current policy (SAC has no target actor), with no graph.
+                let eps = self.normal(n_a, 1.0, &plain);
+                let head = self.actor.mlp.plain_copy(&plain).forward(s2.clone());
+                let p = awet::tanh_gaussian(head, eps, self.act_dim);
+                let (q1, q2) = (self.critic1_target.forward(s2.clone(), p.action.clone()), self.critic2_target.forward(s2, p.action));
+                awet::sac_target(r, done, q1, q2, p.log_prob, self.alpha(), on.gamma)
+            }
         };
 
         // DDPG's one critic stands in both places; its loss is counted once below.
@@ -309,35 +393,52 @@ impl Agent {
         }
         self.updates += 1;
 
-        let delay = if twin { on.policy_delay as u64 } else { 1 };
+        let delay = if self.cfg.algo == Algo::Td3 { on.policy_delay as u64 } else { 1 };
         if self.updates % delay == 0 {
-            let mu_a = self.actor.forward(s_a.clone());
+            let alpha = self.alpha();
+            let pa = self.policy_actions(s_a.clone());
+            let log_prob = pa.log_prob.map(|l| l.mean());
             let loss = if !aw.enabled {
-                self.critic1.forward(s_a, mu_a).mean().neg()
+                match &log_prob {
+                    Some(lp) => awet::sac_actor_loss(self.q_min(s_a, pa.q).mean(), lp.clone(), alpha),
+                    None => self.critic1.forward(s_a, pa.q).mean().neg(),
+                }
             } else {
                 let (s_e, a_e) = (self.states(expert, false, &dev), self.actions(expert, &dev));
-                let mu_e = self.actor.forward(s_e.clone());
-                match self.cfg.preset {
+                let pe = self.policy_actions(s_e.clone());
+                let (loss, w_qa) = match self.cfg.preset {
                     Preset::Paper => {
-                        let l_qa = self.q_min(s_a, mu_a).mean();
-                        let l_qe = self.q_min(s_e, mu_e.clone()).mean();
-                        let l_bc = (mu_e - a_e).square().sum_dim(1).mean();
-                        awet::actor_loss_paper(l_qa, l_qe, l_bc, aw.c_l)
+                        let l_qa = self.q_min(s_a, pa.q).mean();
+                        let l_qe = self.q_min(s_e, pe.q).mean();
+                        let l_bc = (pe.bc - a_e).square().sum_dim(1).mean();
+                        (awet::actor_loss_paper(l_qa, l_qe, l_bc, aw.c_l), 1.0)
                     }
                     Preset::Reference => {
-                        let q1_a = self.critic1.forward(s_a, mu_a).mean();
-                        let q1_e = self.critic1.forward(s_e, mu_e.clone()).mean();
-                        awet::actor_loss_reference(q1_a, q1_e, (mu_e - a_e).square().mean(), aw.c_e, expert.len)
+                        let q1_a = self.critic1.forward(s_a, pa.q).mean();
+                        let q1_e = self.critic1.forward(s_e, pe.q).mean();
+                        (awet::actor_loss_reference(q1_a, q1_e, (pe.bc - a_e).square().mean(), aw.c_e, expert.len), 1e-3 * (1.0 - aw.c_e))
                     }
+                };
+                // SAC's entropy term, weighted like the agent's Q term.
+                match &log_prob {
+                    Some(lp) => loss + lp.clone().mul_scalar(alpha * w_qa),
+                    None => loss,
                 }
             };
             m.actor_loss = Some(scalar(loss.clone()));
             let mut grads = loss.backward();
             let g = GradientsParams::from_module(&mut grads, &self.actor);
             self.actor = self.actor_opt.step(lr, self.actor.clone(), g);
+            if let Some(lp) = log_prob {
+                let g = awet::temperature_gradient(scalar(lp), -(self.act_dim as f64));
+                self.log_alpha -= self.alpha_opt.step(lr, g);
+                m.alpha = Some(self.alpha());
+            }
 
             let tau = on.tau;
-            self.actor_target.mlp.soft_update(&self.actor.mlp, tau);
+            if !self.sac() {
+                self.actor_target.mlp.soft_update(&self.actor.mlp, tau);
+            }
             self.critic1_target.mlp.soft_update(&self.critic1.mlp, tau);
             if twin {
                 self.critic2_target.mlp.soft_update(&self.critic2.mlp, tau);
@@ -393,5 +494,32 @@ mod tests {
         assert_eq!(actor, vec![false, true, false, true]);
         assert!(critic2_moved);
         assert_ne!(loss[0], loss[1]);
+    }
+
+    /// SAC: twin critics, the actor every update, a Gaussian head of twice the action size
+    /// whose exported policy is Gaussian, and a temperature that moves from its initial 1.0.
+    #[test]
+    fn sac_updates_actor_every_step_and_tunes_alpha() {
+        let (actor, critic2_moved, loss) = run("sac");
+        assert_eq!(actor, vec![true; 4]);
+        assert!(critic2_moved);
+        assert_ne!(loss[0], loss[1]);
+        let mut a = agent("sac");
+        let p = a.policy();
+        assert!(p.gaussian && p.act_dim() == 2 && p.layers.last().map(|l| l.output) == Some(4));
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let sizes = a.batch_sizes();
+        let m = a.update(&batch(&mut rng, sizes.agent), &batch(&mut rng, sizes.expert));
+        let alpha = m.alpha.expect("SAC reports α");
+        assert!(alpha.is_finite() && alpha != 1.0, "{alpha}");
+        assert_eq!(alpha, a.alpha());
+    }
+
+    /// Adam on a scalar: the first step is lr · sign(g) (bias-corrected m/√v = g/|g|).
+    #[test]
+    fn scalar_adam_first_step() {
+        let mut opt = ScalarAdam::default();
+        assert!((opt.step(1e-3, 5.0) - 1e-3).abs() < 1e-9);
+        assert!((ScalarAdam::default().step(1e-3, -0.2) + 1e-3).abs() < 1e-9);
     }
 }

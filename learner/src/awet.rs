@@ -182,6 +182,55 @@ pub fn actor_pretrain_loss_reference(q1: Tensor<1>, mse: Tensor<1>) -> Tensor<1>
     q1.mul_scalar(-1e-3) + mse.div_scalar(100.0)
 }
 
+/// SAC's tanh-Gaussian policy on a batch (Haarnoja et al. 2018, "Soft Actor-Critic Algorithms
+/// and Applications", appendix C).
+#[derive(Debug, Clone)]
+pub struct TanhGaussian {
+    /// `a = tanh(m + σ ε)`, `[batch, act]`: reparameterized, so gradients reach `m` and `σ`.
+    pub action: Tensor<2>,
+    /// `log π(a|s)`, `[batch, 1]`.
+    pub log_prob: Tensor<2>,
+    /// The deterministic action `tanh(m)`, `[batch, act]`.
+    pub mean_action: Tensor<2>,
+}
+
+/// The policy's last layer `[m, log σ]` (`[batch, 2 act]`) and standard normal `eps`
+/// (`[batch, act]`) give:
+///
+/// ```text
+/// u = m + σ ε,   a = tanh(u),   log σ clamped to [−20, 2]
+/// log π(a|s) = Σ_j [ −ε_j²/2 − log σ_j − ½ log 2π − log(1 − a_j² + 10⁻⁶) ]
+/// ```
+pub fn tanh_gaussian(head: Tensor<2>, eps: Tensor<2>, act: usize) -> TanhGaussian {
+    let (lo, hi) = awet_common::mlp::LOG_STD_RANGE;
+    let mean = head.clone().narrow(1, 0, act);
+    let log_std = head.narrow(1, act, act).clamp(lo, hi);
+    let action = (mean.clone() + log_std.clone().exp() * eps.clone()).tanh();
+    let gauss = (eps.square().mul_scalar(-0.5) - log_std).sub_scalar(0.5 * (2.0 * std::f64::consts::PI).ln());
+    let squash = action.clone().square().neg().add_scalar(1.0 + 1e-6).log();
+    TanhGaussian { log_prob: (gauss - squash).sum_dim(1), action, mean_action: mean.tanh() }
+}
+
+/// SAC's soft target, without gradient (`a' ~ π(·|s')` from the current policy).
+///
+/// ```text
+/// y = r + γ (1 − d) (min_i Q_φ'i(s', a') − α log π(a'|s'))
+/// ```
+pub fn sac_target(r: Tensor<2>, done: Tensor<2>, q1_next: Tensor<2>, q2_next: Tensor<2>, log_prob_next: Tensor<2>, alpha: f64, gamma: f64) -> Tensor<2> {
+    ddpg_target(r, done, q1_next.min_pair(q2_next) - log_prob_next.mul_scalar(alpha), gamma)
+}
+
+/// SAC's actor loss, `mean (α log π(ã|s) − min_i Q_φi(s, ã))`, from its two means.
+pub fn sac_actor_loss(q: Tensor<1>, log_prob: Tensor<1>, alpha: f64) -> Tensor<1> {
+    log_prob.mul_scalar(alpha) - q
+}
+
+/// The gradient of SAC's temperature loss `J = −mean(log α · (log π + H̄))` with respect to
+/// `log α` (`H̄` the target entropy, −|A|): `−(mean log π + H̄)`.
+pub fn temperature_gradient(mean_log_prob: f64, target_entropy: f64) -> f64 {
+    -(mean_log_prob + target_entropy)
+}
+
 /// Polyak averaging of one target parameter (spec §3).
 ///
 /// ```text
@@ -212,6 +261,35 @@ mod tests {
     fn monte_carlo_returns() {
         assert_eq!(mc_returns(&[-1.0, -2.0, -4.0], &[false; 3], 0.5), vec![-3.0, -4.0, -4.0]);
         assert_eq!(mc_returns(&[-1.0, -2.0, -4.0], &[false, true, false], 0.5), vec![-2.0, -2.0, -4.0]);
+    }
+
+    /// SAC's policy by hand: m = 0.5, σ = 0.5, ε = 1 give u = 1, a = tanh 1 and
+    /// log π = −½ − ln ½ − ½ ln 2π − ln(1 − tanh² 1 + 10⁻⁶); a log σ of 5 is clamped to 2.
+    #[test]
+    fn tanh_gaussian_by_hand() {
+        let d = Device::flex();
+        let head = Tensor::from_data(TensorData::new(vec![0.5f32, 0.5f32.ln(), 0.0, 5.0], [2, 2]), &d);
+        let p = tanh_gaussian(head, col(&[1.0, 1.0], &d), 1);
+        let t1 = 1f64.tanh();
+        let lp0 = -0.5 - 0.5f64.ln() - 0.5 * (2.0 * std::f64::consts::PI).ln() - (1.0 - t1 * t1 + 1e-6).ln();
+        let (a, lp, m) = (values(p.action), values(p.log_prob), values(p.mean_action));
+        assert!((a[0] as f64 - t1).abs() < 1e-6 && (lp[0] as f64 - lp0).abs() < 1e-5, "{a:?} {lp:?}");
+        let t2 = (2f64.exp()).tanh();
+        assert!((a[1] as f64 - t2).abs() < 1e-6, "σ = e² after the clamp: {a:?}");
+        assert!((m[0] as f64 - 0.5f64.tanh()).abs() < 1e-6 && m[1] == 0.0);
+    }
+
+    /// SAC's soft target: the entropy bonus −α log π joins the minimum of the target critics;
+    /// the temperature's gradient is positive (α shrinks) when the entropy exceeds its target.
+    #[test]
+    fn sac_target_and_temperature_by_hand() {
+        let d = Device::flex();
+        let y = sac_target(col(&[-1.0, -1.0], &d), col(&[0.0, 1.0], &d), col(&[-2.0, -3.0], &d), col(&[-4.0, -1.0], &d), col(&[-1.0, 5.0], &d), 0.5, 0.5);
+        assert_eq!(values(y), vec![-1.0 + 0.5 * (-4.0 + 0.5), -1.0]);
+        // Entropy −mean log π = 3 above the target −2: d J / d log α = −(−3 − 2) = 5 > 0.
+        assert_eq!(temperature_gradient(-3.0, -2.0), 5.0);
+        let loss = sac_actor_loss(Tensor::from_data(TensorData::new(vec![-4.0f32], [1]), &d), Tensor::from_data(TensorData::new(vec![-2.0f32], [1]), &d), 0.1);
+        assert!((scalar(loss) - (0.1 * -2.0 + 4.0)).abs() < 1e-6);
     }
 
     /// The TD3 target: min of the two target critics, not bootstrapped where done, and the

@@ -8,7 +8,7 @@ use awet_common::dtw::ThresholdVariant;
 use awet_common::tasks::TaskName;
 use serde::{Deserialize, Serialize};
 
-/// The base algorithm AWET wraps (SAC is not built yet).
+/// The base algorithm AWET wraps.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Algo {
@@ -17,6 +17,11 @@ pub enum Algo {
     /// One critic, no target smoothing, the actor updated every step (`policy_delay`,
     /// `target_noise` and `target_noise_clip` are not used).
     Ddpg,
+    /// Soft actor-critic: a tanh-Gaussian policy that explores by sampling itself, twin
+    /// critics with the entropy bonus in the target, the temperature tuned toward an entropy of
+    /// −|A|; the actor and the targets updated every step (`policy_delay`, `target_noise`,
+    /// `target_noise_clip` and `exploration_sigma` are not used).
+    Sac,
 }
 
 /// Which form of the losses: the paper's equations or the reference code's (spec §4).
@@ -96,6 +101,8 @@ pub struct OnlineConfig {
     pub target_noise_clip: f64,
     pub exploration_sigma: f64,
     pub updates_per_step: f64,
+    /// SAC's initial entropy temperature α (tuned from there).
+    pub sac_alpha: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -193,6 +200,7 @@ impl Config {
         check(on.target_noise_clip >= 0.0, "online.target_noise_clip", ">= 0", on.target_noise_clip)?;
         check(on.exploration_sigma >= 0.0, "online.exploration_sigma", ">= 0", on.exploration_sigma)?;
         check(on.updates_per_step > 0.0 && on.updates_per_step.is_finite(), "online.updates_per_step", "positive", on.updates_per_step)?;
+        check(on.sac_alpha > 0.0 && on.sac_alpha.is_finite(), "online.sac_alpha", "positive", on.sac_alpha)?;
         check(a.c_clip > 0.0, "awet.c_clip", "positive", a.c_clip)?;
         check((0.0..=1.0).contains(&a.c_e), "awet.c_e", "in [0, 1]", a.c_e)?;
         check((0.0..=1.0).contains(&a.c_l), "awet.c_l", "in [0, 1]", a.c_l)?;

@@ -452,6 +452,7 @@ pub fn weights_message(policy: &MlpPolicy, version: u64, updates: u64, done: boo
             .map(|l| pb::Layer { inputs: l.input as u32, outputs: l.output as u32, weight: l.weight.clone(), bias: l.bias.clone() })
             .collect(),
         done,
+        gaussian: policy.gaussian,
     }
 }
 

@@ -165,7 +165,7 @@ fn publish(publisher: &shm::WeightsPublisher, w: &pb::PolicyWeights) -> Result<(
     if w.layers.len() > MAX_LAYERS {
         return Err(format!("{} layers; shared memory carries at most {MAX_LAYERS}", w.layers.len()));
     }
-    let mut header = WeightsHeader { version: w.version, updates: w.updates, done: w.done as u32, layers: w.layers.len() as u32, sizes: [0; MAX_LAYERS + 1] };
+    let mut header = WeightsHeader { version: w.version, updates: w.updates, done: w.done as u32, layers: w.layers.len() as u32, sizes: [0; MAX_LAYERS + 1], gaussian: w.gaussian as u32 };
     for (i, l) in w.layers.iter().enumerate() {
         header.sizes[i] = l.inputs;
         header.sizes[i + 1] = l.outputs;

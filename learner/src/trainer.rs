@@ -328,6 +328,7 @@ pub(crate) struct Summary {
     actor: f64,
     q_agent: f64,
     q_expert: f64,
+    alpha: Option<f64>,
 }
 
 /// The means a [`Summary`] gives (`None` for an episode without updates).
@@ -339,6 +340,9 @@ pub(crate) struct Means {
     pub actor_loss: Option<f64>,
     pub q_agent: Option<f64>,
     pub q_expert: Option<f64>,
+    /// SAC's entropy temperature after the episode's last update.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub alpha: Option<f64>,
 }
 
 impl Summary {
@@ -354,6 +358,7 @@ impl Summary {
             self.n_actor += 1;
             self.actor += a;
         }
+        self.alpha = m.alpha.or(self.alpha);
     }
 
     pub(crate) fn means(&self) -> Means {
@@ -368,6 +373,7 @@ impl Summary {
             actor_loss: (self.n_actor > 0).then(|| self.actor / self.n_actor as f64),
             q_agent: Some(self.q_agent / n),
             q_expert: Some(self.q_expert / n),
+            alpha: self.alpha,
         }
     }
 }

@@ -64,6 +64,8 @@ pub struct WeightsHeader {
     pub done: u32,
     pub layers: u32,
     pub sizes: [u32; MAX_LAYERS + 1],
+    /// 1 for SAC's Gaussian policy (as `PolicyWeights.gaussian`).
+    pub gaussian: u32,
 }
 
 /// The `f32` count of a rollout payload.

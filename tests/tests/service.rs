@@ -162,6 +162,14 @@ two_actor_tests! {
     in_process_reacher_two_grpc: InProcess, "reacher", ["grpc", "grpc"];
 }
 
+/// SAC's Gaussian policy reaches actors over both transports (each samples it to explore), and
+/// the run keeps every count straight as with the deterministic bases.
+#[test]
+fn in_process_pendulum_sac_grpc_and_shm() {
+    let extra = ["algo=\"sac\""];
+    run_actors(Mode::InProcess, "deploy/configs/pendulum.toml", 8, &extra, &["grpc", "shm"]);
+}
+
 #[test]
 fn lockstep_actor_has_no_policy_lag() {
     let (status, _) = run_actors(Mode::Processes, "deploy/configs/pendulum.toml", 8, &["service.lockstep=true"], &["grpc"]);
