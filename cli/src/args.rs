@@ -31,6 +31,9 @@ pub enum Command {
     Status(StatusArgs),
     /// Run a plan of training runs (resumable: finished runs are in the ledger and skipped).
     Experiment(ExperimentArgs),
+    /// The ledger as tables (success per setting beside the paper's, Wilcoxon tests, training
+    /// time) and learning-curve plots, written into the results page between its markers.
+    Report(ReportArgs),
     /// Benchmarks (figures for the docs; nothing here is a test).
     Bench {
         #[command(subcommand)]
@@ -158,6 +161,22 @@ pub struct StatusArgs {
     /// Print one JSON object instead of a table.
     #[arg(long)]
     pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct ReportArgs {
+    /// The ledger written by `awet experiment`.
+    #[arg(long, default_value = "results/ledger.jsonl")]
+    pub ledger: PathBuf,
+    /// The results page whose generated block is replaced (appended if it has none).
+    #[arg(long, default_value = "docs/RESULTS.md")]
+    pub results: PathBuf,
+    /// Where the learning-curve SVGs go (one per task).
+    #[arg(long, default_value = "docs/plots")]
+    pub plots: PathBuf,
+    /// Print the Markdown instead of writing the page and the plots.
+    #[arg(long)]
+    pub print: bool,
 }
 
 #[derive(Debug, Args)]

@@ -138,15 +138,20 @@ fn run_hash(run: &Run) -> Result<String, Failure> {
     Ok(digest.iter().take(8).map(|b| format!("{b:02x}")).collect())
 }
 
-/// The hashes the ledger already holds (a missing ledger holds none; a torn last line, left by
-/// a crash mid-write, is ignored).
-fn finished(ledger: &Path) -> Result<HashSet<String>, Failure> {
+/// The ledger's records (a missing ledger holds none; a line that does not parse, such as a
+/// torn last line left by a crash mid-write, is skipped).
+pub fn read_ledger(ledger: &Path) -> Result<Vec<Record>, Failure> {
     let text = match std::fs::read_to_string(ledger) {
         Ok(t) => t,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(HashSet::new()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
         Err(e) => return Err(anyhow!("ledger {}: {e}", ledger.display()).into()),
     };
-    Ok(text.lines().filter_map(|l| serde_json::from_str::<Record>(l).ok()).map(|r| r.hash).collect())
+    Ok(text.lines().filter_map(|l| serde_json::from_str::<Record>(l).ok()).collect())
+}
+
+/// The hashes the ledger already holds.
+fn finished(ledger: &Path) -> Result<HashSet<String>, Failure> {
+    Ok(read_ledger(ledger)?.into_iter().map(|r| r.hash).collect())
 }
 
 fn machine() -> String {

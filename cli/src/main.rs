@@ -5,6 +5,8 @@
 //! - `awet demos record | check`: records demonstration files with the scripted expert, or
 //!   validates one.
 //! - `awet status`: a running learner's status over gRPC.
+//! - `awet experiment`, `awet report`: resumable plans of training runs into a ledger, and the
+//!   ledger as tables and plots.
 //! - `awet bench env`: environment steps per second beside raw `mj_step`.
 //!
 //! The binary is thin: parse, run, print `{:#}` of any error and exit 64 for bad usage or
@@ -14,6 +16,7 @@ mod args;
 mod bench;
 mod commands;
 mod experiment;
+mod report;
 mod status;
 
 use std::process::ExitCode;
@@ -31,6 +34,7 @@ fn main() -> ExitCode {
         Command::Env { command: EnvCommand::Replay(a) } => commands::replay(a),
         Command::Eval(a) => commands::eval(a),
         Command::Experiment(a) => experiment::run(a),
+        Command::Report(a) => report::run(a),
         Command::Demos { command: DemosCommand::Record(a) } => commands::record(a),
         Command::Demos { command: DemosCommand::Check(a) } => commands::check(a),
         Command::Status(a) => status::status(a),

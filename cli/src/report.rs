@@ -1,0 +1,478 @@
+//! `awet report`: the ledger as the paper's tables, significance tests and learning curves.
+//!
+//! Runs are grouped into settings by their ledger name without its `/seedN` suffix, and by
+//! task and budget; each run's agent (base, AWET or not, preset, ablation switches) is read
+//! from the `config.toml` of its run directory. The report has:
+//!
+//! - Table I's analogue: success mean ± std over seeds (sample std), mean return and wall
+//!   time per setting, beside the paper's Table I row where the agent has one. Ablations and
+//!   other bases are rows of their own, their switches named (the paper's Tables II–V).
+//! - Paired Wilcoxon signed-rank tests between the settings of one task and budget, over the
+//!   seeds both ran (exact two-sided p).
+//! - One SVG per task: success against kept episodes, mean ± std over seeds, from each run's
+//!   `eval.jsonl`.
+//! - The training-time table.
+//!
+//! The Markdown replaces the block between [`BEGIN`] and [`END`] in the results page (appended
+//! when the page has none), so the hand-written account around it stays.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{anyhow, Context};
+
+use crate::args::ReportArgs;
+use crate::experiment::{read_ledger, Record};
+use crate::{usage, Failure};
+
+pub const BEGIN: &str = "<!-- awet report: begin (generated from the ledger by `awet report`; edits inside are overwritten) -->";
+pub const END: &str = "<!-- awet report: end -->";
+
+const TASKS: [&str; 4] = ["pendulum", "reacher", "pusher", "fetch_reach"];
+
+/// Overrides the agent's label already shows (or that every run of a setting varies).
+const NAMED: [&str; 9] = ["seed", "online.episodes", "preset", "algo", "awet.enabled", "awet.advantage", "awet.early_termination", "awet.clip", "demos.count"];
+
+/// How a run was trained, from its `config.toml`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Agent {
+    pub algo: String,
+    pub awet: bool,
+    pub preset: String,
+    /// The ablation switches away from the paper's AWET: `no_AA`, `no_ET`, `no C_clip`, …
+    pub ablations: Vec<String>,
+}
+
+impl Agent {
+    pub fn from_config(text: &str) -> Option<Agent> {
+        let v: toml::Value = toml::from_str(text).ok()?;
+        let get = |path: &[&str]| path.iter().try_fold(&v, |x, p| x.get(p));
+        let text = |path: &[&str]| get(path).and_then(|x| x.as_str()).map(str::to_owned);
+        let awet = get(&["awet", "enabled"]).and_then(|x| x.as_bool()).unwrap_or(true);
+        let mut ablations = Vec::new();
+        if awet {
+            match text(&["awet", "advantage"]).as_deref() {
+                Some("none") => ablations.push("no_AA".to_owned()),
+                Some(a) if a != "eq7" => ablations.push(format!("A_A = {a}")),
+                _ => {}
+            }
+            if get(&["awet", "early_termination"]).and_then(|x| x.as_bool()) == Some(false) {
+                ablations.push("no_ET".into());
+            }
+            if get(&["awet", "clip"]).and_then(|x| x.as_bool()) == Some(false) {
+                ablations.push("no C_clip".into());
+            }
+            if let Some(n) = get(&["demos", "count"]).and_then(|x| x.as_integer()).filter(|&n| n != 100) {
+                ablations.push(format!("{n} demos"));
+            }
+        }
+        Some(Agent { algo: text(&["algo"]).unwrap_or_else(|| "td3".into()), awet, preset: text(&["preset"]).unwrap_or_default(), ablations })
+    }
+
+    pub fn label(&self) -> String {
+        let base = self.algo.to_uppercase();
+        let mut l = if self.awet { format!("AWET-{base} ({})", self.preset) } else { base };
+        for a in &self.ablations {
+            l.push_str(", ");
+            l.push_str(a);
+        }
+        l
+    }
+
+    /// The paper's Table I cell (2000 episodes, 10 runs) for this agent, if it has a row.
+    pub fn paper(&self, task: &str) -> Option<&'static str> {
+        let col = TASKS.iter().position(|t| *t == task)?;
+        let row: [&str; 4] = match (self.awet, self.algo.as_str(), self.ablations.is_empty()) {
+            (true, "td3", true) => ["100% (−130.8)", "100% (−1.9)", "85±7% (−9.7)", "88±11% (−2.0)"],
+            (false, "ddpg", _) => ["88.6±24% (−145.8)", "91.8±5.2% (−3.4)", "0% (−24.9)", "0% (−11.4)"],
+            (false, "td3", _) => ["78.8±44% (−151.5)", "82.8±10.5% (−4.3)", "0.2% (−24.6)", "0% (−10.8)"],
+            (false, "sac", _) => ["79.4±44% (−151.6)", "32.4±4.4% (−7.3)", "0% (−25.0)", "0% (−11.3)"],
+            _ => return None,
+        };
+        Some(row[col])
+    }
+}
+
+/// The runs of one setting (name without `/seedN`), task and budget.
+#[derive(Debug)]
+struct Group<'a> {
+    setting: String,
+    task: String,
+    episodes: u64,
+    agent: Option<Agent>,
+    runs: Vec<&'a Record>,
+}
+
+impl Group<'_> {
+    fn label(&self) -> String {
+        self.agent.as_ref().map_or_else(|| "(run directory missing)".into(), Agent::label)
+    }
+    fn success(&self) -> Vec<f64> {
+        self.runs.iter().map(|r| 100.0 * r.success_rate).collect()
+    }
+}
+
+fn setting_of(name: &str) -> &str {
+    name.rsplit_once("/seed").map_or(name, |(s, _)| s)
+}
+
+fn task_order(t: &str) -> usize {
+    TASKS.iter().position(|x| *x == t).unwrap_or(TASKS.len())
+}
+
+fn groups(records: &[Record]) -> Vec<Group<'_>> {
+    let mut map: BTreeMap<(usize, String, u64, String), Group<'_>> = BTreeMap::new();
+    for r in records {
+        let setting = setting_of(&r.name).to_owned();
+        let key = (task_order(&r.task), r.task.clone(), r.episodes, setting.clone());
+        let g = map.entry(key).or_insert_with(|| Group { setting, task: r.task.clone(), episodes: r.episodes, agent: None, runs: Vec::new() });
+        if g.agent.is_none() {
+            g.agent = std::fs::read_to_string(Path::new(&r.run_dir).join("config.toml")).ok().and_then(|t| Agent::from_config(&t));
+            if let Some(a) = &mut g.agent {
+                // Any other override is part of the setting: name it, so the row is not read as
+                // the plain agent (nor compared with the paper's).
+                a.ablations.extend(r.overrides.iter().filter(|o| !NAMED.iter().any(|k| o.split('=').next() == Some(k))).cloned());
+            }
+        }
+        // A rerun of the same seed (a changed config under an old name) keeps the newest.
+        g.runs.retain(|x| x.seed != r.seed);
+        g.runs.push(r);
+    }
+    let mut out: Vec<Group<'_>> = map.into_values().collect();
+    for g in &mut out {
+        g.runs.sort_by_key(|r| r.seed);
+    }
+    out
+}
+
+/// Mean and sample standard deviation (0 for one value).
+pub fn mean_std(v: &[f64]) -> (f64, f64) {
+    let n = v.len() as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    let var = if v.len() > 1 { v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0) } else { 0.0 };
+    (mean, var.sqrt())
+}
+
+/// Wilcoxon's signed-rank test on paired differences: `(W+, exact two-sided p, n)`, with zero
+/// differences dropped (Wilcoxon's convention) and tied |d| sharing their average rank; p
+/// counts every one of the 2ⁿ sign assignments at least as far from n(n+1)/4 as W+. `None` past
+/// 20 non-zero pairs; all-zero differences give p = 1.
+pub fn wilcoxon(diffs: &[f64]) -> Option<(f64, f64, usize)> {
+    let d: Vec<f64> = diffs.iter().copied().filter(|x| *x != 0.0).collect();
+    let n = d.len();
+    if n == 0 {
+        return Some((0.0, 1.0, 0));
+    }
+    if n > 20 {
+        return None;
+    }
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&a, &b| d[a].abs().total_cmp(&d[b].abs()));
+    let mut rank = vec![0.0; n];
+    let mut i = 0;
+    while i < n {
+        let mut j = i;
+        while j + 1 < n && d[order[j + 1]].abs() == d[order[i]].abs() {
+            j += 1;
+        }
+        for k in i..=j {
+            rank[order[k]] = (i + j) as f64 / 2.0 + 1.0;
+        }
+        i = j + 1;
+    }
+    let w_plus: f64 = (0..n).filter(|&k| d[k] > 0.0).map(|k| rank[k]).sum();
+    let center = (n * (n + 1)) as f64 / 4.0;
+    let far = (w_plus - center).abs() - 1e-9;
+    let extreme = (0u32..1 << n).filter(|mask| {
+        let w: f64 = (0..n).filter(|k| mask & (1 << k) != 0).map(|k| rank[k]).sum();
+        (w - center).abs() >= far
+    });
+    Some((w_plus, extreme.count() as f64 / (1u64 << n) as f64, n))
+}
+
+/// `(episodes_kept, success %)` of each evaluation in a run's `eval.jsonl`.
+fn curve(run_dir: &str) -> Option<Vec<(u64, f64)>> {
+    let text = std::fs::read_to_string(Path::new(run_dir).join("eval.jsonl")).ok()?;
+    let points = text
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|v| Some((v["episodes_kept"].as_u64()?, 100.0 * v["success_rate"].as_f64()?)))
+        .collect();
+    Some(points)
+}
+
+const COLORS: [&str; 8] = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf"];
+
+/// One task's learning curves as SVG: mean success over seeds against kept episodes, with a
+/// band of ± one standard deviation, at the evaluations every seed of a setting has.
+fn plot(task: &str, groups: &[&Group<'_>]) -> Option<String> {
+    let mut series = Vec::new();
+    for g in groups {
+        let curves: Vec<Vec<(u64, f64)>> = g.runs.iter().filter_map(|r| curve(&r.run_dir)).filter(|c| !c.is_empty()).collect();
+        if curves.len() != g.runs.len() {
+            continue;
+        }
+        let xs: Vec<u64> = curves[0].iter().map(|p| p.0).filter(|x| curves.iter().all(|c| c.iter().any(|p| p.0 == *x))).collect();
+        let pts: Vec<(u64, f64, f64)> = xs
+            .iter()
+            .map(|&x| {
+                let v: Vec<f64> = curves.iter().filter_map(|c| c.iter().find(|p| p.0 == x).map(|p| p.1)).collect();
+                let (m, s) = mean_std(&v);
+                (x, m, s)
+            })
+            .collect();
+        if !pts.is_empty() {
+            series.push((format!("{} — {} ({} seeds)", g.setting, g.label(), g.runs.len()), pts));
+        }
+    }
+    if series.is_empty() {
+        return None;
+    }
+    let (w, h, left, right, top, bottom) = (760.0, 420.0, 60.0, 20.0, 30.0, 50.0 + 18.0 * series.len() as f64);
+    let height = h + 18.0 * series.len() as f64;
+    let x_max = series.iter().flat_map(|(_, p)| p.iter().map(|q| q.0)).max().unwrap_or(1).max(1) as f64;
+    let px = |x: f64| left + (w - left - right) * x / x_max;
+    let py = |y: f64| top + (h - top - 50.0) * (1.0 - y.clamp(0.0, 100.0) / 100.0);
+    let mut s = String::new();
+    let _ = writeln!(s, r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{height}" font-family="sans-serif" font-size="12">"#);
+    let _ = writeln!(s, r#"<rect width="100%" height="100%" fill="white"/>"#);
+    let _ = writeln!(s, r#"<text x="{}" y="18" text-anchor="middle" font-size="14">{task}: success (§7, 100 test episodes) against kept episodes, mean ± std over seeds</text>"#, w / 2.0);
+    for k in 0..=5 {
+        let y = 20.0 * k as f64;
+        let _ = writeln!(s, r##"<line x1="{left}" x2="{0}" y1="{1}" y2="{1}" stroke="#ddd"/><text x="{2}" y="{3}" text-anchor="end">{y:.0}%</text>"##, w - right, py(y), left - 6.0, py(y) + 4.0);
+    }
+    for k in 0..=4 {
+        let x = x_max * k as f64 / 4.0;
+        let _ = writeln!(s, r#"<text x="{}" y="{}" text-anchor="middle">{x:.0}</text>"#, px(x), py(0.0) + 16.0);
+    }
+    let _ = writeln!(s, r#"<text x="{}" y="{}" text-anchor="middle">kept episodes</text>"#, (left + w - right) / 2.0, py(0.0) + 32.0);
+    for (i, (name, pts)) in series.iter().enumerate() {
+        let c = COLORS[i % COLORS.len()];
+        let upper: Vec<String> = pts.iter().map(|p| format!("{:.1},{:.1}", px(p.0 as f64), py(p.1 + p.2))).collect();
+        let lower: Vec<String> = pts.iter().rev().map(|p| format!("{:.1},{:.1}", px(p.0 as f64), py(p.1 - p.2))).collect();
+        let _ = writeln!(s, r#"<polygon points="{} {}" fill="{c}" fill-opacity="0.15" stroke="none"/>"#, upper.join(" "), lower.join(" "));
+        let line: Vec<String> = pts.iter().map(|p| format!("{:.1},{:.1}", px(p.0 as f64), py(p.1))).collect();
+        let _ = writeln!(s, r#"<polyline points="{}" fill="none" stroke="{c}" stroke-width="2"/>"#, line.join(" "));
+        let ly = h - bottom + 50.0 + 18.0 * i as f64 + 12.0;
+        let _ = writeln!(s, r#"<rect x="{left}" y="{}" width="14" height="4" fill="{c}"/><text x="{}" y="{ly}">{}</text>"#, ly - 6.0, left + 20.0, xml_escape(name));
+    }
+    s.push_str("</svg>\n");
+    Some(s)
+}
+
+fn xml_escape(s: &str) -> String {
+    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
+}
+
+/// The report's Markdown; plots are written into `plots` and linked as `plots_link/TASK.svg`.
+fn render(ledger: &Path, records: &[Record], plots: Option<(&Path, &str)>) -> anyhow::Result<String> {
+    let gs = groups(records);
+    let mut md = String::new();
+    let _ = writeln!(md, "## Ledger report\n");
+    let _ = writeln!(
+        md,
+        "Generated by `awet report` from `{}`: {} finished runs in {} settings. Success is the final §7 evaluation \
+         (deterministic policy, 100 test episodes of 100 steps); mean ± sample std over seeds. Machines: {}.\n",
+        ledger.display(),
+        records.len(),
+        gs.len(),
+        {
+            let mut m: Vec<&str> = records.iter().map(|r| r.machine.as_str()).collect();
+            m.sort_unstable();
+            m.dedup();
+            if m.is_empty() { "none".to_owned() } else { m.join("; ") }
+        }
+    );
+    let _ = writeln!(md, "### Success by setting (Table I and the ablation tables)\n");
+    let _ = writeln!(md, "| task | setting | agent | episodes | seeds | success | return | paper, 2000 episodes |");
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|");
+    for g in &gs {
+        let (m, s) = mean_std(&g.success());
+        let (ret, _) = mean_std(&g.runs.iter().map(|r| r.mean_return).collect::<Vec<_>>());
+        let seeds: Vec<String> = g.runs.iter().map(|r| r.seed.to_string()).collect();
+        let paper = g.agent.as_ref().and_then(|a| a.paper(&g.task)).unwrap_or("–");
+        let _ = writeln!(md, "| {} | {} | {} | {} | {} | {m:.1} ± {s:.1}% | {ret:.2} | {paper} |", g.task, g.setting, g.label(), g.episodes, seeds.join(", "));
+    }
+    let _ = writeln!(md, "\n### Paired Wilcoxon signed-rank tests\n");
+    let _ = writeln!(md, "Between settings of one task and budget, over the seeds both ran; with n pairs the smallest possible two-sided p is 2/2ⁿ (0.25 for 3 seeds), so 3 seeds cannot show significance at 0.05.\n");
+    let _ = writeln!(md, "| task | episodes | A | B | seeds | mean A − B (points) | W+ | p |");
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|");
+    let mut any = false;
+    for (i, a) in gs.iter().enumerate() {
+        for b in gs.iter().skip(i + 1).filter(|b| b.task == a.task && b.episodes == a.episodes) {
+            let diffs: Vec<f64> = a.runs.iter().filter_map(|ra| b.runs.iter().find(|rb| rb.seed == ra.seed).map(|rb| 100.0 * (ra.success_rate - rb.success_rate))).collect();
+            if diffs.is_empty() {
+                continue;
+            }
+            any = true;
+            let (md_, _) = mean_std(&diffs);
+            match wilcoxon(&diffs) {
+                Some((w, p, _)) => {
+                    let _ = writeln!(md, "| {} | {} | {} | {} | {} | {md_:+.1} | {w} | {p:.3} |", a.task, a.episodes, a.setting, b.setting, diffs.len());
+                }
+                None => {
+                    let _ = writeln!(md, "| {} | {} | {} | {} | {} | {md_:+.1} | – | – (over 20 pairs) |", a.task, a.episodes, a.setting, b.setting, diffs.len());
+                }
+            }
+        }
+    }
+    if !any {
+        let _ = writeln!(md, "| – | | no two settings share a task, a budget and a seed yet | | | | | |");
+    }
+    let _ = writeln!(md, "\n### Training time\n");
+    let _ = writeln!(md, "Wall time of whole runs (offline stage, online episodes and every evaluation), mean ± sample std over seeds.\n");
+    let _ = writeln!(md, "| task | setting | episodes | wall time | per 100 kept episodes |");
+    let _ = writeln!(md, "|---|---|---|---|---|");
+    for g in &gs {
+        let (m, s) = mean_std(&g.runs.iter().map(|r| r.wall_seconds).collect::<Vec<_>>());
+        let _ = writeln!(md, "| {} | {} | {} | {m:.0} ± {s:.0} s | {:.0} s |", g.task, g.setting, g.episodes, 100.0 * m / g.episodes.max(1) as f64);
+    }
+    if let Some((dir, link)) = plots {
+        let _ = writeln!(md, "\n### Learning curves\n");
+        std::fs::create_dir_all(dir).with_context(|| format!("plots directory {}", dir.display()))?;
+        let mut drawn = 0;
+        for task in TASKS {
+            let of_task: Vec<&Group<'_>> = gs.iter().filter(|g| g.task == task).collect();
+            if let Some(svg) = plot(task, &of_task) {
+                let path = dir.join(format!("{task}.svg"));
+                std::fs::write(&path, svg).with_context(|| format!("writing {}", path.display()))?;
+                let _ = writeln!(md, "![{task}]({link}/{task}.svg)\n");
+                drawn += 1;
+            }
+        }
+        if drawn == 0 {
+            let _ = writeln!(md, "No run directory with `eval.jsonl` was found for any ledger run.");
+        }
+    }
+    Ok(md)
+}
+
+/// `page` with the block between the markers replaced by `block` (appended if it has none).
+pub fn splice(page: &str, block: &str) -> Result<String, String> {
+    let wrapped = format!("{BEGIN}\n\n{}\n{END}", block.trim_end());
+    match (page.find(BEGIN), page.find(END)) {
+        (Some(b), Some(e)) if b < e => Ok(format!("{}{wrapped}{}", &page[..b], &page[e + END.len()..])),
+        (None, None) => Ok(format!("{}\n\n{wrapped}\n", page.trim_end())),
+        _ => Err("its report markers are out of order or one is missing".into()),
+    }
+}
+
+/// A path to `target` as seen from the directory `from` (both relative to the same root).
+fn link(from: &Path, target: &Path) -> String {
+    let from: Vec<_> = from.components().collect();
+    let to: Vec<_> = target.components().collect();
+    let common = from.iter().zip(&to).take_while(|(a, b)| a == b).count();
+    let mut p = PathBuf::new();
+    for _ in common..from.len() {
+        p.push("..");
+    }
+    for c in &to[common..] {
+        p.push(c);
+    }
+    p.display().to_string()
+}
+
+pub fn run(a: ReportArgs) -> Result<(), Failure> {
+    let records = read_ledger(&a.ledger)?;
+    if records.is_empty() {
+        return Err(usage(anyhow!("ledger {} holds no finished runs (run `awet experiment --plan FILE` first)", a.ledger.display())));
+    }
+    let page_dir = a.results.parent().unwrap_or(Path::new(""));
+    let rel = link(page_dir, &a.plots);
+    let md = render(&a.ledger, &records, (!a.print).then_some((a.plots.as_path(), rel.as_str())))?;
+    if a.print {
+        print!("{md}");
+        return Ok(());
+    }
+    let page = match std::fs::read_to_string(&a.results) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => "# Results\n".to_owned(),
+        Err(e) => return Err(anyhow!("results page {}: {e}", a.results.display()).into()),
+    };
+    let out = splice(&page, &md).map_err(|e| usage(anyhow!("results page {}: {e}", a.results.display())))?;
+    std::fs::write(&a.results, out).with_context(|| format!("writing {}", a.results.display()))?;
+    println!("wrote {} ({} runs) and its plots in {}", a.results.display(), records.len(), a.plots.display());
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Exact p by hand: 5 positive differences give W+ = 15 and only the all-plus and all-minus
+    /// assignments are as extreme: p = 2/32. Mixed signs with a tie: d = [1, −1, 2] has ranks
+    /// 1.5, 1.5, 3 and W+ = 4.5 against a centre of 3; the sums 0, 1.5, 1.5, 4.5, 4.5, 6 are as far
+    /// (3 and 3 are not): p = 6/8.
+    #[test]
+    fn wilcoxon_exact_by_hand() {
+        assert_eq!(wilcoxon(&[1.0, 2.0, 3.0, 4.0, 5.0]), Some((15.0, 2.0 / 32.0, 5)));
+        assert_eq!(wilcoxon(&[-1.0, -2.0, -3.0]), Some((0.0, 0.25, 3)));
+        assert_eq!(wilcoxon(&[1.0, -1.0, 2.0]), Some((4.5, 0.75, 3)));
+        assert_eq!(wilcoxon(&[0.0, 0.0]), Some((0.0, 1.0, 0)));
+        assert_eq!(wilcoxon(&[1.0, 0.0, 2.0]).map(|w| w.2), Some(2), "zeros are dropped");
+    }
+
+    /// Two settings × two seeds through the whole report: rows with mean ± std, one paired
+    /// test over the shared seeds, and a plot of the curves read from the run directories.
+    #[test]
+    fn report_from_a_ledger() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let mut records = Vec::new();
+        for (name, awet, rates) in [("r-awet", true, [0.9, 0.7]), ("r-td3", false, [0.5, 0.3])] {
+            for (seed, rate) in rates.iter().enumerate() {
+                let run_dir = dir.path().join(format!("{name}-{seed}"));
+                std::fs::create_dir_all(&run_dir).expect("mkdir");
+                std::fs::write(run_dir.join("config.toml"), format!("algo = \"td3\"\npreset = \"reference\"\n[awet]\nenabled = {awet}\n")).expect("config");
+                std::fs::write(run_dir.join("eval.jsonl"), format!("{{\"episodes_kept\":0,\"success_rate\":0.0}}\n{{\"episodes_kept\":10,\"success_rate\":{rate}}}\n")).expect("eval");
+                records.push(Record {
+                    hash: format!("{name}{seed}"),
+                    name: format!("{name}/seed{seed}"),
+                    config: "c.toml".into(),
+                    overrides: vec![format!("seed={seed}")],
+                    seed: seed as u64,
+                    task: "reacher".into(),
+                    preset: "reference".into(),
+                    awet,
+                    episodes: 10,
+                    success_rate: *rate,
+                    mean_return: -2.0,
+                    eval_episodes: 100,
+                    wall_seconds: 50.0,
+                    run_dir: run_dir.display().to_string(),
+                    finished_at: 0,
+                    machine: "test".into(),
+                });
+            }
+        }
+        let plots = dir.path().join("plots");
+        let md = render(Path::new("ledger.jsonl"), &records, Some((&plots, "plots"))).expect("render");
+        assert!(md.contains("| reacher | r-awet | AWET-TD3 (reference) | 10 | 0, 1 | 80.0 ± 14.1% | -2.00 | 100% (−1.9) |"), "{md}");
+        assert!(md.contains("| reacher | r-td3 | TD3 | 10 | 0, 1 | 40.0 ± 14.1% |"), "{md}");
+        assert!(md.contains("| reacher | 10 | r-awet | r-td3 | 2 | +40.0 | 3 | 0.500 |"), "{md}");
+        let svg = std::fs::read_to_string(plots.join("reacher.svg")).expect("plot");
+        assert_eq!(svg.matches("<polyline").count(), 2);
+        assert!(md.contains("![reacher](plots/reacher.svg)"));
+    }
+
+    #[test]
+    fn agents_from_configs() {
+        let a = Agent::from_config("algo = \"td3\"\npreset = \"reference\"\n[awet]\nenabled = true\nadvantage = \"none\"\nearly_termination = false\nclip = true\n[demos]\ncount = 20\n").expect("agent");
+        assert_eq!(a.label(), "AWET-TD3 (reference), no_AA, no_ET, 20 demos");
+        assert_eq!(a.paper("pusher"), None, "ablations have no Table I row");
+        let b = Agent::from_config("algo = \"sac\"\npreset = \"paper\"\n[awet]\nenabled = false\n").expect("agent");
+        assert_eq!((b.label().as_str(), b.paper("reacher")), ("SAC", Some("32.4±4.4% (−7.3)")));
+    }
+
+    #[test]
+    fn splice_replaces_only_the_block() {
+        let page = format!("# R\n\nhand\n\n{BEGIN}\nold\n{END}\n\nafter\n");
+        let out = splice(&page, "new\n").expect("splice");
+        assert!(out.contains("hand") && out.contains("after") && out.contains("new") && !out.contains("old"));
+        assert_eq!(splice(&out, "newer").expect("again").matches(BEGIN).count(), 1);
+        assert!(splice("# R\n", "x").expect("append").ends_with(&format!("x\n{END}\n")));
+        assert!(splice(&format!("{END}\n{BEGIN}"), "x").is_err());
+        assert_eq!(link(Path::new("docs"), Path::new("docs/plots")), "plots");
+        assert_eq!(link(Path::new("docs"), Path::new("out/plots")), "../out/plots");
+    }
+}
