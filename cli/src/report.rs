@@ -40,6 +40,8 @@ pub struct Agent {
     pub algo: String,
     pub awet: bool,
     pub preset: String,
+    /// The RLfD baseline (`ddpgfd`, `awac`) when AWET is off; `none` otherwise.
+    pub rlfd: String,
     /// The ablation switches away from the paper's AWET: `no_AA`, `no_ET`, `no C_clip`, …
     pub ablations: Vec<String>,
 }
@@ -67,12 +69,18 @@ impl Agent {
                 ablations.push(format!("{n} demos"));
             }
         }
-        Some(Agent { algo: text(&["algo"]).unwrap_or_else(|| "td3".into()), awet, preset: text(&["preset"]).unwrap_or_default(), ablations })
+        let rlfd = if awet { "none".to_owned() } else { text(&["rlfd", "method"]).unwrap_or_else(|| "none".into()) };
+        Some(Agent { algo: text(&["algo"]).unwrap_or_else(|| "td3".into()), awet, preset: text(&["preset"]).unwrap_or_default(), rlfd, ablations })
     }
 
     pub fn label(&self) -> String {
         let base = self.algo.to_uppercase();
-        let mut l = if self.awet { format!("AWET-{base} ({})", self.preset) } else { base };
+        let mut l = match (self.awet, self.rlfd.as_str()) {
+            (true, _) => format!("AWET-{base} ({})", self.preset),
+            (false, "ddpgfd") => format!("DDPGfD (on {base})"),
+            (false, "awac") => format!("AWAC (on {base})"),
+            _ => base,
+        };
         for a in &self.ablations {
             l.push_str(", ");
             l.push_str(a);
@@ -83,11 +91,16 @@ impl Agent {
     /// The paper's Table I cell (2000 episodes, 10 runs) for this agent, if it has a row.
     pub fn paper(&self, task: &str) -> Option<&'static str> {
         let col = TASKS.iter().position(|t| *t == task)?;
-        let row: [&str; 4] = match (self.awet, self.algo.as_str(), self.ablations.is_empty()) {
-            (true, "td3", true) => ["100% (−130.8)", "100% (−1.9)", "85±7% (−9.7)", "88±11% (−2.0)"],
-            (false, "ddpg", _) => ["88.6±24% (−145.8)", "91.8±5.2% (−3.4)", "0% (−24.9)", "0% (−11.4)"],
-            (false, "td3", _) => ["78.8±44% (−151.5)", "82.8±10.5% (−4.3)", "0.2% (−24.6)", "0% (−10.8)"],
-            (false, "sac", _) => ["79.4±44% (−151.6)", "32.4±4.4% (−7.3)", "0% (−25.0)", "0% (−11.3)"],
+        if !self.ablations.is_empty() {
+            return None;
+        }
+        let row: [&str; 4] = match (self.awet, self.algo.as_str(), self.rlfd.as_str()) {
+            (true, "td3", _) => ["100% (−130.8)", "100% (−1.9)", "85±7% (−9.7)", "88±11% (−2.0)"],
+            (false, _, "ddpgfd") => ["92.4±11.4% (−145.1)", "92.5±3.3% (−2.8)", "47.8±13.4% (−14.0)", "5.5±40.2% (−9.9)"],
+            (false, _, "awac") => ["99.2±0.8% (−135.9)", "100% (−2.2)", "71.6±10.5% (−11.2)", "65.6±18.2% (−3.1)"],
+            (false, "ddpg", "none") => ["88.6±24% (−145.8)", "91.8±5.2% (−3.4)", "0% (−24.9)", "0% (−11.4)"],
+            (false, "td3", "none") => ["78.8±44% (−151.5)", "82.8±10.5% (−4.3)", "0.2% (−24.6)", "0% (−10.8)"],
+            (false, "sac", "none") => ["79.4±44% (−151.6)", "32.4±4.4% (−7.3)", "0% (−25.0)", "0% (−11.3)"],
             _ => return None,
         };
         Some(row[col])
@@ -462,6 +475,8 @@ mod tests {
         assert_eq!(a.paper("pusher"), None, "ablations have no Table I row");
         let b = Agent::from_config("algo = \"sac\"\npreset = \"paper\"\n[awet]\nenabled = false\n").expect("agent");
         assert_eq!((b.label().as_str(), b.paper("reacher")), ("SAC", Some("32.4±4.4% (−7.3)")));
+        let c = Agent::from_config("algo = \"ddpg\"\npreset = \"paper\"\n[awet]\nenabled = false\n[rlfd]\nmethod = \"ddpgfd\"\n").expect("agent");
+        assert_eq!((c.label().as_str(), c.paper("pusher")), ("DDPGfD (on DDPG)", Some("47.8±13.4% (−14.0)")));
     }
 
     #[test]

@@ -24,8 +24,8 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
 use crate::awet::{self, AgentAdvantage};
-use crate::buffer::{Batch, ExpertBuffer};
-use crate::config::{Advantage, Algo, Config, Preset};
+use crate::buffer::{AgentBuffer, Batch, ExpertBuffer};
+use crate::config::{Advantage, Algo, Config, Preset, Rlfd};
 use crate::nets::{matrix, Actor, Critic};
 
 /// What one update measured.
@@ -75,6 +75,8 @@ pub struct Agent {
     /// SAC's log α and its optimizer.
     log_alpha: f64,
     alpha_opt: ScalarAdam,
+    /// The RLfD baselines' agent and demonstration rows together.
+    joined: Batch,
 }
 
 /// Adam on one scalar (SAC's log α), with PyTorch's defaults (β = 0.9, 0.999; ε = 1e-8).
@@ -94,6 +96,12 @@ impl ScalarAdam {
         let (m, v) = (self.m / (1.0 - 0.9f64.powi(self.t)), self.v / (1.0 - 0.999f64.powi(self.t)));
         lr * m / (v.sqrt() + 1e-8)
     }
+}
+
+/// `batch` rows of D_A ∪ D_E split in proportion to the buffers' sizes (rounded).
+fn union_split(batch: usize, agent_len: usize, expert_len: usize) -> BatchSizes {
+    let n_e = (batch as f64 * expert_len as f64 / (expert_len + agent_len).max(1) as f64).round() as usize;
+    BatchSizes { agent: batch - n_e, expert: n_e }
 }
 
 /// The policy's actions on a batch: ã for the Q terms, the action for behaviour cloning, and
@@ -145,6 +153,7 @@ impl Agent {
             noise: Vec::new(),
             log_alpha: cfg.online.sac_alpha.ln(),
             alpha_opt: ScalarAdam::default(),
+            joined: Batch::default(),
         }
     }
 
@@ -294,11 +303,53 @@ impl Agent {
     }
 
     /// One online update (spec §3): critics every call, the actor and the targets every
-    /// `policy_delay` calls (every call for DDPG). `expert` is ignored (and may be empty) when AWET is off.
+    /// `policy_delay` calls (every call for DDPG and SAC). `expert` is ignored (and may be
+    /// empty) when AWET and the RLfD baselines are off; the baselines train on the agent rows
+    /// and the demonstration rows together (the demonstrations are in their replay buffer).
     ///
     /// # Shapes
-    /// `agent`: [`BatchSizes::agent`] rows, `expert`: [`BatchSizes::expert`] rows.
+    /// `agent` and `expert` as [`Agent::sample`] fills them.
     pub fn update(&mut self, agent: &Batch, expert: &Batch) -> UpdateMetrics {
+        if self.cfg.rlfd.method == Rlfd::None {
+            return self.update_rows(agent, expert);
+        }
+        let mut joined = std::mem::take(&mut self.joined);
+        joined.join(agent, expert);
+        let m = self.update_rows(&joined, expert);
+        self.joined = joined;
+        m
+    }
+
+    /// Samples one update's batches: `batch_sizes` rows of D_A and D_E, or for the RLfD
+    /// baselines a batch of `online.batch_size` drawn from D_A ∪ D_E in proportion to their
+    /// sizes (the demonstrations are part of the replay buffer).
+    pub fn sample(&self, rng: &mut ChaCha8Rng, d_a: &AgentBuffer, d_e: Option<&ExpertBuffer>, batch_a: &mut Batch, batch_e: &mut Batch) {
+        let sizes = match (self.cfg.rlfd.method, d_e) {
+            (Rlfd::None, _) | (_, None) => self.batch_sizes(),
+            (_, Some(e)) => union_split(self.cfg.online.batch_size, d_a.len(), e.len()),
+        };
+        d_a.sample_into(rng, sizes.agent, batch_a);
+        match d_e {
+            Some(e) => e.sample_into(rng, sizes.expert, batch_e),
+            None => batch_e.len = 0,
+        }
+    }
+
+    /// AWAC's offline stage: `steps` updates of its own losses on batches of `n` demonstration
+    /// transitions; the online updates then count from 0 again.
+    pub fn pretrain_awac(&mut self, expert: &ExpertBuffer, steps: usize, n: usize, rng: &mut ChaCha8Rng, mut progress: impl FnMut(usize)) -> UpdateMetrics {
+        let (empty, mut batch) = (Batch::default(), Batch::default());
+        let mut last = UpdateMetrics::default();
+        for step in 0..steps {
+            expert.sample_into(rng, n, &mut batch);
+            last = self.update(&empty, &batch);
+            progress(step + 1);
+        }
+        self.updates = 0;
+        last
+    }
+
+    fn update_rows(&mut self, agent: &Batch, expert: &Batch) -> UpdateMetrics {
         let on = self.cfg.online.clone();
         let aw = self.cfg.awet.clone();
         let (dev, plain) = (self.device.clone(), self.plain.clone());
@@ -399,9 +450,29 @@ impl Agent {
             let pa = self.policy_actions(s_a.clone());
             let log_prob = pa.log_prob.map(|l| l.mean());
             let loss = if !aw.enabled {
-                match &log_prob {
-                    Some(lp) => awet::sac_actor_loss(self.q_min(s_a, pa.q).mean(), lp.clone(), alpha),
-                    None => self.critic1.forward(s_a, pa.q).mean().neg(),
+                let rlfd = self.cfg.rlfd.clone();
+                let base = match (rlfd.method, &log_prob) {
+                    (Rlfd::Awac, _) => {
+                        // Every row's own action, demonstrations included, weighted by its advantage.
+                        let a_rows = self.actions(agent, &dev);
+                        let w = awet::awac_weights(self.q_min(s_a.clone(), a_rows.clone()), self.q_min(s_a.clone(), pa.q), rlfd.awac_lambda);
+                        let log_lik = if self.sac() {
+                            awet::tanh_gaussian_log_prob(self.actor.mlp.forward(s_a), a_rows, self.act_dim)
+                        } else {
+                            (pa.bc - a_rows).square().sum_dim(1).neg()
+                        };
+                        awet::awac_actor_loss(w, log_lik)
+                    }
+                    (_, Some(lp)) => awet::sac_actor_loss(self.q_min(s_a, pa.q).mean(), lp.clone(), alpha),
+                    (_, None) => self.critic1.forward(s_a, pa.q).mean().neg(),
+                };
+                if rlfd.method == Rlfd::Ddpgfd && expert.len > 0 {
+                    // DDPGfD's behaviour cloning on the demonstration rows.
+                    let (s_e, a_e) = (self.states(expert, false, &dev), self.actions(expert, &dev));
+                    let pe = self.policy_actions(s_e);
+                    base + (pe.bc - a_e).square().sum_dim(1).mean().mul_scalar(rlfd.bc_weight)
+                } else {
+                    base
                 }
             } else {
                 let (s_e, a_e) = (self.states(expert, false, &dev), self.actions(expert, &dev));
@@ -513,6 +584,41 @@ mod tests {
         let alpha = m.alpha.expect("SAC reports α");
         assert!(alpha.is_finite() && alpha != 1.0, "{alpha}");
         assert_eq!(alpha, a.alpha());
+    }
+
+    /// The baselines' batch from D_A ∪ D_E: 5000 demonstrations beside 50 agent transitions give
+    /// 99 demonstration rows of 100, beside 45 000 give 10.
+    #[test]
+    fn union_batches_follow_buffer_sizes() {
+        assert_eq!(union_split(100, 50, 5000), BatchSizes { agent: 1, expert: 99 });
+        assert_eq!(union_split(100, 45_000, 5000), BatchSizes { agent: 90, expert: 10 });
+        assert_eq!(union_split(100, 0, 5000), BatchSizes { agent: 0, expert: 100 });
+    }
+
+    fn rlfd_agent(method: &str, extra: &str) -> Agent {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/configs/reacher.toml");
+        let o = ["algo=\"ddpg\"".to_owned(), "awet.enabled=false".into(), format!("rlfd.method=\"{method}\""), "network.hidden=[16, 16]".into(), extra.to_owned()];
+        Agent::new(&Config::load(&path, &o).unwrap_or_else(|e| panic!("{e}")), 10, 2)
+    }
+
+    /// DDPGfD's actor loss is DDPG's plus λ_BC times the BC term: with λ_BC = 0 it is DDPG's on
+    /// the joined rows; AWAC trains the actor on every update with a finite loss.
+    #[test]
+    fn rlfd_losses() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let (b_a, b_e) = (batch(&mut rng, 60), batch(&mut rng, 40));
+        let l0 = rlfd_agent("ddpgfd", "rlfd.bc_weight=0.0").update(&b_a, &b_e).actor_loss.expect("actor");
+        let l1 = rlfd_agent("ddpgfd", "rlfd.bc_weight=1.0").update(&b_a, &b_e).actor_loss.expect("actor");
+        assert!(l1 > l0, "the BC term adds a positive amount: {l1} vs {l0}");
+        let mut joined = Batch::default();
+        joined.join(&b_a, &b_e);
+        let plain = rlfd_agent("none", "seed=0").update(&joined, &Batch::default()).actor_loss.expect("actor");
+        assert!((plain - l0).abs() < 1e-6, "{plain} vs {l0}");
+        let mut awac = rlfd_agent("awac", "seed=0");
+        for _ in 0..3 {
+            let m = awac.update(&b_a, &b_e);
+            assert!(m.actor_loss.is_some_and(f64::is_finite), "{m:?}");
+        }
     }
 
     /// Adam on a scalar: the first step is lr · sign(g) (bias-corrected m/√v = g/|g|).

@@ -211,6 +211,41 @@ pub fn tanh_gaussian(head: Tensor<2>, eps: Tensor<2>, act: usize) -> TanhGaussia
     TanhGaussian { log_prob: (gauss - squash).sum_dim(1), action, mean_action: mean.tanh() }
 }
 
+/// `log π(a|s)` of given actions `a` (`[batch, act]`, in (−1, 1)) under the tanh-Gaussian policy
+/// whose last layer is `head`: `u = atanh(a)` (a clamped to ±(1 − 10⁻⁶)), then the density of
+/// [`tanh_gaussian`] at `ε = (u − m) / σ`.
+pub fn tanh_gaussian_log_prob(head: Tensor<2>, a: Tensor<2>, act: usize) -> Tensor<2> {
+    let (lo, hi) = awet_common::mlp::LOG_STD_RANGE;
+    let mean = head.clone().narrow(1, 0, act);
+    let log_std = head.narrow(1, act, act).clamp(lo, hi);
+    let a = a.clamp(-1.0 + 1e-6, 1.0 - 1e-6);
+    // atanh(a) = ½ ln((1 + a) / (1 − a))
+    let u = (a.clone().add_scalar(1.0) / a.clone().neg().add_scalar(1.0)).log().mul_scalar(0.5);
+    let eps = (u - mean) / log_std.clone().exp();
+    let gauss = (eps.square().mul_scalar(-0.5) - log_std).sub_scalar(0.5 * (2.0 * std::f64::consts::PI).ln());
+    let squash = a.square().neg().add_scalar(1.0 + 1e-6).log();
+    (gauss - squash).sum_dim(1)
+}
+
+/// AWAC's advantage weights (Nair et al. 2020, eq. 8, normalized over the batch as in the
+/// authors' code), without gradient:
+///
+/// ```text
+/// A(s, a) = Q(s, a) − Q(s, ã),  ã from π(s);     w = B · softmax_B(A / λ)
+/// ```
+pub fn awac_weights(q: Tensor<2>, q_pi: Tensor<2>, lambda: f64) -> Tensor<2> {
+    let adv = (q - q_pi).detach().div_scalar(lambda);
+    let rows = adv.dims()[0] as f64;
+    burn::tensor::activation::softmax(adv, 0).mul_scalar(rows).detach()
+}
+
+/// AWAC's actor loss, `−mean_B(w · log π(a|s))`, from the weights and the log-likelihood of the
+/// batch's actions (for a deterministic policy, `−‖μθ(s) − a‖²`: a Gaussian of fixed variance,
+/// up to scale and constant).
+pub fn awac_actor_loss(weights: Tensor<2>, log_lik: Tensor<2>) -> Tensor<1> {
+    (weights * log_lik).mean().neg()
+}
+
 /// SAC's soft target, without gradient (`a' ~ π(·|s')` from the current policy).
 ///
 /// ```text
@@ -290,6 +325,23 @@ mod tests {
         assert_eq!(temperature_gradient(-3.0, -2.0), 5.0);
         let loss = sac_actor_loss(Tensor::from_data(TensorData::new(vec![-4.0f32], [1]), &d), Tensor::from_data(TensorData::new(vec![-2.0f32], [1]), &d), 0.1);
         assert!((scalar(loss) - (0.1 * -2.0 + 4.0)).abs() < 1e-6);
+    }
+
+    /// The log-likelihood of given actions equals the sampled one at the same ε, and AWAC's
+    /// weights are B · softmax(A / λ): advantages 0 and ln 3 with λ = 1 give 0.5 and 1.5.
+    #[test]
+    fn awac_pieces_by_hand() {
+        let d = Device::flex();
+        let head = Tensor::from_data(TensorData::new(vec![0.3f32, -0.7, -1.2, 0.4], [2, 2]), &d);
+        let p = tanh_gaussian(head.clone(), col(&[0.8, -1.1], &d), 1);
+        let again = values(tanh_gaussian_log_prob(head, p.action, 1));
+        for (x, y) in again.iter().zip(values(p.log_prob)) {
+            assert!((x - y).abs() < 1e-3, "{again:?} vs {y}");
+        }
+        let w = values(awac_weights(col(&[1.0, 1.0 + 3f32.ln()], &d), col(&[1.0, 1.0], &d), 1.0));
+        assert!((w[0] - 0.5).abs() < 1e-5 && (w[1] - 1.5).abs() < 1e-5, "{w:?}");
+        let l = awac_actor_loss(col(&[0.5, 1.5], &d), col(&[-2.0, -4.0], &d));
+        assert!((scalar(l) - 3.5).abs() < 1e-6);
     }
 
     /// The TD3 target: min of the two target critics, not bootstrapped where done, and the

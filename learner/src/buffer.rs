@@ -26,6 +26,24 @@ pub struct Batch {
     pub q_e: Vec<f32>,
 }
 
+impl Batch {
+    /// `a`'s rows then `b`'s, into this batch's storage.
+    pub fn join(&mut self, a: &Batch, b: &Batch) {
+        fn cat(out: &mut Vec<f32>, a: &[f32], b: &[f32]) {
+            out.clear();
+            out.extend_from_slice(a);
+            out.extend_from_slice(b);
+        }
+        self.len = a.len + b.len;
+        cat(&mut self.obs, &a.obs, &b.obs);
+        cat(&mut self.act, &a.act, &b.act);
+        cat(&mut self.rew, &a.rew, &b.rew);
+        cat(&mut self.next_obs, &a.next_obs, &b.next_obs);
+        cat(&mut self.done, &a.done, &b.done);
+        cat(&mut self.q_e, &a.q_e, &b.q_e);
+    }
+}
+
 /// Transitions stored column by column.
 #[derive(Debug, Clone)]
 struct Store {

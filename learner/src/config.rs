@@ -58,6 +58,7 @@ pub struct Config {
     pub offline: OfflineConfig,
     pub online: OnlineConfig,
     pub awet: AwetConfig,
+    pub rlfd: RlfdConfig,
     pub eval: EvalConfig,
     pub actors: ActorsConfig,
     pub service: ServiceConfig,
@@ -117,6 +118,34 @@ pub struct AwetConfig {
     pub early_termination: bool,
     pub s_th: ThresholdVariant,
     pub dtw_band: i64,
+}
+
+/// The RLfD baselines of the paper's Table I that are loss changes of the same bases (used with
+/// AWET off).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Rlfd {
+    /// The base algorithm alone.
+    None,
+    /// DDPGfD (Večerík et al. 2017, "Leveraging Demonstrations for Deep Reinforcement Learning
+    /// on Robotics Problems with Sparse Rewards"): the demonstrations stay in the replay buffer,
+    /// and the actor loss gains a behaviour-cloning term on the demonstration rows
+    /// (as in Nair et al. 2018).
+    Ddpgfd,
+    /// AWAC (Nair et al. 2020, "AWAC: Accelerating Online Reinforcement Learning with Offline
+    /// Datasets"): the demonstrations in the replay buffer, offline pre-training on them with
+    /// the same losses, and an advantage-weighted actor.
+    Awac,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RlfdConfig {
+    pub method: Rlfd,
+    /// DDPGfD: the weight λ_BC of the behaviour-cloning term.
+    pub bc_weight: f64,
+    /// AWAC: the temperature λ of the advantage weights `exp(A / λ)`.
+    pub awac_lambda: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -208,6 +237,13 @@ impl Config {
             let n_e = (on.batch_size as f64 * a.c_e).floor() as usize;
             check(n_e >= 1 && n_e < on.batch_size, "awet.c_e", "such that the reference preset's batch has both expert and agent samples", a.c_e)?;
         }
+        let r = &self.rlfd;
+        if r.method != Rlfd::None && self.awet.enabled {
+            let name = if r.method == Rlfd::Ddpgfd { "ddpgfd" } else { "awac" };
+            return Err(format!("rlfd.method = \"{name}\" is a baseline of its own: set awet.enabled = false to run it"));
+        }
+        check(r.bc_weight >= 0.0 && r.bc_weight.is_finite(), "rlfd.bc_weight", ">= 0", r.bc_weight)?;
+        check(r.awac_lambda > 0.0 && r.awac_lambda.is_finite(), "rlfd.awac_lambda", "positive", r.awac_lambda)?;
         check(self.eval.every > 0, "eval.every", "positive", self.eval.every)?;
         check(self.eval.episodes > 0, "eval.episodes", "positive", self.eval.episodes)?;
         check(self.actors.local <= 1, "actors.local", "1 (environment in process) or 0 (serve actor processes)", self.actors.local)?;
@@ -294,6 +330,12 @@ mod tests {
         assert!(e.ends_with("service.max_ahead_steps must be at least online.episode_steps, got 10"), "{e}");
         let e = load_with(&["actors.local=2"]).err().unwrap_or_default();
         assert!(e.contains("actors.local must be 1"), "{e}");
+        let e = load_with(&["rlfd.method=\"awac\""]).err().unwrap_or_default();
+        assert!(e.ends_with("rlfd.method = \"awac\" is a baseline of its own: set awet.enabled = false to run it"), "{e}");
+        let e = load_with(&["awet.enabled=false", "rlfd.method=\"awac\"", "rlfd.awac_lambda=0"]).err().unwrap_or_default();
+        assert!(e.ends_with("rlfd.awac_lambda must be positive, got 0"), "{e}");
+        let e = load_with(&["online.sac_alpha=-1"]).err().unwrap_or_default();
+        assert!(e.ends_with("online.sac_alpha must be positive, got -1"), "{e}");
     }
 
     /// An unknown field in the file is an error that names it.

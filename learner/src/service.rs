@@ -538,7 +538,6 @@ pub fn run(cfg: &Config, run_dir: &Path, log: &mut dyn FnMut(&str)) -> Result<Re
     let (obs_dim, act_dim) = (env.spec().obs_dim, env.spec().act_dim());
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let mut agent = Agent::new(cfg, obs_dim, act_dim);
-    let sizes = agent.batch_sizes();
     let mut service = Service::start(cfg, obs_dim, act_dim, start)?;
     let (shared, bound) = (service.shared.clone(), service.bound);
     log(&format!("serving on {bound} (gRPC{})", if cfg.service.shm { " and shared memory" } else { "" }));
@@ -581,10 +580,7 @@ pub fn run(cfg: &Config, run_dir: &Path, log: &mut dyn FnMut(&str)) -> Result<Re
                 break;
             }
         }
-        shared.lock().d_a.sample_into(&mut rng, sizes.agent, &mut batch_a);
-        if let Some(e) = &expert {
-            e.sample_into(&mut rng, sizes.expert, &mut batch_e);
-        }
+        agent.sample(&mut rng, &shared.lock().d_a, expert.as_ref(), &mut batch_a, &mut batch_e);
         let m = agent.update(&batch_a, &batch_e);
         sum.add(&m);
         broadcast.since += 1;

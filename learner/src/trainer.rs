@@ -30,7 +30,7 @@ use serde::Serialize;
 
 use crate::agent::{Agent, UpdateMetrics};
 use crate::buffer::{AgentBuffer, Batch, ExpertBuffer};
-use crate::config::Config;
+use crate::config::{Config, Rlfd};
 use crate::rundir::RunDir;
 
 /// The run's summary, written as `report.json`.
@@ -170,7 +170,7 @@ pub fn offline_stage(
     phase: &mut dyn FnMut(Phase),
 ) -> Result<Offline, TrainError> {
     if !cfg.awet.enabled {
-        return Ok(Offline::default());
+        return rlfd_offline_stage(cfg, agent, rng, log, phase);
     }
     let set = load_or_record_demos(cfg, log)?;
     let half = cfg.online.episode_steps / 2;
@@ -197,6 +197,29 @@ pub fn offline_stage(
     Ok(Offline { expert: Some(d_e), threshold: Some(s), seconds })
 }
 
+/// The RLfD baselines' D_E (their demonstrations in the replay buffer) and AWAC's offline
+/// pre-training on it; nothing for the bases alone.
+fn rlfd_offline_stage(cfg: &Config, agent: &mut Agent, rng: &mut ChaCha8Rng, log: &mut dyn FnMut(&str), phase: &mut dyn FnMut(Phase)) -> Result<Offline, TrainError> {
+    if cfg.rlfd.method == Rlfd::None {
+        return Ok(Offline::default());
+    }
+    let set = load_or_record_demos(cfg, log)?;
+    let d_e = ExpertBuffer::new(&set, cfg.demos.count, cfg.online.gamma, rng);
+    log(&format!("D_E: {} transitions from {} demos in the replay buffer", d_e.len(), cfg.demos.count));
+    let t0 = Instant::now();
+    if cfg.rlfd.method == Rlfd::Awac {
+        phase(Phase::PretrainCritic);
+        let steps = cfg.offline.critic_steps;
+        let m = agent.pretrain_awac(&d_e, steps, cfg.offline.batch_size, rng, |k| {
+            if k % 250 == 0 {
+                log(&format!("pretrain-awac {k}/{steps}"));
+            }
+        });
+        log(&format!("AWAC offline stage: {steps} updates, critic losses {:.4} {:.4}", m.critic_loss[0], m.critic_loss[1]));
+    }
+    Ok(Offline { expert: Some(d_e), threshold: None, seconds: t0.elapsed().as_secs_f64() })
+}
+
 /// The ET check of the config, when AWET and ET are on: S_th and the expert prefixes (the first
 /// T/2 observations of every demonstration in D_E).
 pub fn early_termination(cfg: &Config, expert: Option<&ExpertBuffer>, s_th: Option<f64>, obs_dim: usize) -> Option<EarlyTermination> {
@@ -217,7 +240,6 @@ pub fn run(cfg: &Config, run_dir: &Path, log: &mut dyn FnMut(&str)) -> Result<Re
     let (obs_dim, act_dim) = (spec.obs_dim, spec.act_dim());
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let mut agent = Agent::new(cfg, obs_dim, act_dim);
-    let sizes = agent.batch_sizes();
     let t = cfg.online.episode_steps;
 
     let Offline { expert, threshold, seconds: offline_seconds } = offline_stage(cfg, &mut agent, &mut rng, log, &mut |_| {})?;
@@ -233,7 +255,7 @@ pub fn run(cfg: &Config, run_dir: &Path, log: &mut dyn FnMut(&str)) -> Result<Re
     let mut scratch = RolloutScratch::default();
     let mut episode = Episode::default();
     let (mut kept, mut discarded, mut failed) = (0usize, 0usize, 0usize);
-    if cfg.awet.enabled {
+    if expert.is_some() {
         // Where the offline stage leaves the policy: the learning curve's first point.
         let report = evaluate(&mut eval_env, &mut agent.policy(), cfg.eval.episodes, cfg.seed);
         out.eval_line(0, agent.updates(), &report)?;
@@ -269,10 +291,7 @@ pub fn run(cfg: &Config, run_dir: &Path, log: &mut dyn FnMut(&str)) -> Result<Re
             let n_updates = (episode.steps as f64 * cfg.online.updates_per_step).round() as usize;
             let mut sum = Summary::default();
             for _ in 0..n_updates {
-                d_a.sample_into(&mut rng, sizes.agent, &mut batch_a);
-                if let Some(e) = &expert {
-                    e.sample_into(&mut rng, sizes.expert, &mut batch_e);
-                }
+                agent.sample(&mut rng, &d_a, expert.as_ref(), &mut batch_a, &mut batch_e);
                 sum.add(&agent.update(&batch_a, &batch_e));
             }
             line.means = sum.means();
