@@ -54,7 +54,7 @@ pub async fn register(url: &str, actor_id: u32, transport: &str, patience: Durat
 
 /// How long the subscription may stay silent while the learner's acks report newer versions
 /// before it is renewed.
-const SILENCE: Duration = Duration::from_secs(5);
+const SILENCE: Duration = Duration::from_secs(2);
 
 /// The newest weights the subscription task has seen.
 #[derive(Debug)]
@@ -247,14 +247,14 @@ impl Transport for GrpcTransport {
         self.send(pb::ActorMessage { kind: Some(pb::actor_message::Kind::Rollout(rollout_to_wire(s))) })
     }
 
-    fn discarded(&mut self, actor_id: u32, count: u64) -> Result<Flow, String> {
-        self.send(pb::ActorMessage { kind: Some(pb::actor_message::Kind::Discarded(pb::Discarded { actor_id, count, last: false })) })
+    fn discarded(&mut self, actor_id: u32, count: u64, through: u64) -> Result<Flow, String> {
+        self.send(pb::ActorMessage { kind: Some(pb::actor_message::Kind::Discarded(pb::Discarded { actor_id, count, last: false, through_episode: through })) })
     }
 
-    fn last(&mut self, actor_id: u32, discarded: u64) -> Result<(), String> {
+    fn last(&mut self, actor_id: u32, discarded: u64, through: u64) -> Result<(), String> {
         // The learner may be gone already: do not wait long for it.
         self.patience = self.patience.min(Duration::from_secs(3));
-        self.send(pb::ActorMessage { kind: Some(pb::actor_message::Kind::Discarded(pb::Discarded { actor_id, count: discarded, last: true })) }).map(|_| ())
+        self.send(pb::ActorMessage { kind: Some(pb::actor_message::Kind::Discarded(pb::Discarded { actor_id, count: discarded, last: true, through_episode: through })) }).map(|_| ())
     }
 
     fn poll_weights(&mut self) -> Option<Weights> {

@@ -146,7 +146,7 @@ pub fn run(
             summary.discarded += 1;
             unreported += 1;
             if unreported >= DISCARD_REPORT {
-                let f = transport.discarded(actor_id, unreported)?;
+                let f = transport.discarded(actor_id, unreported, index)?;
                 unreported = 0;
                 f
             } else {
@@ -181,7 +181,7 @@ pub fn run(
         }
     }
     // Goodbye, with the discards not yet reported (the learner counts them either way).
-    if let Err(e) = transport.last(actor_id, unreported) {
+    if let Err(e) = transport.last(actor_id, unreported, index.saturating_sub(1)) {
         log(&format!("could not say goodbye: {e}"));
     }
     Ok(summary)

@@ -98,14 +98,14 @@ impl Transport for ShmTransport {
         })
     }
 
-    fn discarded(&mut self, actor_id: u32, count: u64) -> Result<Flow, String> {
+    fn discarded(&mut self, actor_id: u32, count: u64, through: u64) -> Result<Flow, String> {
         self.buffer.clear();
-        self.send(RolloutHeader { kind: KIND_DISCARDED, actor_id, discarded_since_last: count, ..RolloutHeader::default() })
+        self.send(RolloutHeader { kind: KIND_DISCARDED, actor_id, episode: through, discarded_since_last: count, ..RolloutHeader::default() })
     }
 
-    fn last(&mut self, actor_id: u32, discarded: u64) -> Result<(), String> {
+    fn last(&mut self, actor_id: u32, discarded: u64, through: u64) -> Result<(), String> {
         self.buffer.clear();
-        self.send(RolloutHeader { kind: KIND_LAST, actor_id, discarded_since_last: discarded, ..RolloutHeader::default() }).map(|_| ())
+        self.send(RolloutHeader { kind: KIND_LAST, actor_id, episode: through, discarded_since_last: discarded, ..RolloutHeader::default() }).map(|_| ())
     }
 
     fn poll_weights(&mut self) -> Option<Weights> {

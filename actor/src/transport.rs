@@ -36,10 +36,11 @@ pub struct Weights {
 pub trait Transport {
     /// Delivers a kept episode (blocking while the learner holds the actors back).
     fn ship(&mut self, s: &Shipment<'_>) -> Result<Flow, String>;
-    /// Reports episodes discarded by ET since the last report.
-    fn discarded(&mut self, actor_id: u32, count: u64) -> Result<Flow, String>;
-    /// The actor's goodbye, with its last discard count.
-    fn last(&mut self, actor_id: u32, discarded: u64) -> Result<(), String>;
+    /// Reports `count` episodes discarded by ET since the last report, the last of them episode
+    /// `through` of the actor's stream.
+    fn discarded(&mut self, actor_id: u32, count: u64, through: u64) -> Result<Flow, String>;
+    /// The actor's goodbye, with its last discard count (episodes up to `through`).
+    fn last(&mut self, actor_id: u32, discarded: u64, through: u64) -> Result<(), String>;
     /// Newer weights than those last returned, if any arrived.
     fn poll_weights(&mut self) -> Option<Weights>;
 }

@@ -166,9 +166,10 @@ impl Agent {
         self.cfg.algo == Algo::Sac
     }
 
-    /// SAC's current entropy temperature α.
+    /// SAC's current entropy temperature α. AWAC on SAC has none (α = 0, never tuned): its
+    /// actor is fitted by weighted likelihood, with no entropy term to balance a temperature.
     pub fn alpha(&self) -> f64 {
-        self.log_alpha.exp()
+        if self.cfg.rlfd.method == Rlfd::Awac { 0.0 } else { self.log_alpha.exp() }
     }
 
     /// `rows × act` values from `N(0, std)` as a tensor on `device` (std 0: zeros).
@@ -500,7 +501,7 @@ impl Agent {
             let mut grads = loss.backward();
             let g = GradientsParams::from_module(&mut grads, &self.actor);
             self.actor = self.actor_opt.step(lr, self.actor.clone(), g);
-            if let Some(lp) = log_prob {
+            if let Some(lp) = log_prob.filter(|_| self.cfg.rlfd.method != Rlfd::Awac) {
                 let g = awet::temperature_gradient(scalar(lp), -(self.act_dim as f64));
                 self.log_alpha -= self.alpha_opt.step(lr, g);
                 m.alpha = Some(self.alpha());
@@ -619,6 +620,10 @@ mod tests {
             let m = awac.update(&b_a, &b_e);
             assert!(m.actor_loss.is_some_and(f64::is_finite), "{m:?}");
         }
+        // On SAC, AWAC has no temperature: α stays 0 and is not tuned.
+        let mut awac_sac = rlfd_agent("awac", "algo=\"sac\"");
+        let m = awac_sac.update(&b_a, &b_e);
+        assert!(m.actor_loss.is_some_and(f64::is_finite) && m.alpha.is_none() && awac_sac.alpha() == 0.0, "{m:?}");
     }
 
     /// Adam on a scalar: the first step is lr · sign(g) (bias-corrected m/√v = g/|g|).

@@ -118,6 +118,8 @@ struct ActorRecord {
     stopped: bool,
     received: HashSet<u64>,
     next_episode: u64,
+    /// The last episode index a Discarded report covered.
+    discards_through: Option<u64>,
 }
 
 /// One ingested episode, waiting for its updates to be logged.
@@ -229,6 +231,7 @@ impl Shared {
             stopped: false,
             received: HashSet::new(),
             next_episode: 0,
+            discards_through: None,
         });
         rec.transport = transport.to_owned();
         rec.last_seen = Instant::now();
@@ -239,12 +242,20 @@ impl Shared {
     }
 
     /// Counts episodes an actor discarded by ET; `last`: the actor has stopped.
-    pub fn discarded(&self, actor_id: u32, count: u64, last: bool) -> Result<(), Reject> {
+    /// Counts `count` discarded episodes of `actor_id`, the last of them episode `through` of its
+    /// stream, unless a message covering `through` was counted already (a resend).
+    pub fn discarded(&self, actor_id: u32, count: u64, through: u64, last: bool) -> Result<(), Reject> {
         let mut st = self.lock();
         let rec = st.actors.get_mut(&actor_id).ok_or(Reject::UnknownActor(actor_id))?;
-        rec.discarded += count;
         rec.last_seen = Instant::now();
         rec.stopped |= last;
+        if count == 0 || rec.discards_through.is_some_and(|t| through <= t) {
+            return Ok(());
+        }
+        rec.discarded += count;
+        rec.discards_through = Some(through);
+        // A restarted actor goes on past these episodes, so its reports count.
+        rec.next_episode = rec.next_episode.max(through + 1);
         st.episodes_discarded += count;
         Ok(())
     }
@@ -270,6 +281,7 @@ impl Shared {
             if st.done {
                 if let Some(rec) = st.actors.get_mut(&r.actor_id) {
                     rec.late += 1;
+                    rec.last_seen = Instant::now();
                 }
                 return Err(Reject::Done);
             }
@@ -490,7 +502,7 @@ impl Learner for LearnerService {
                         let res = tokio::task::spawn_blocking(move || shared2.ingest(Incoming::from(r))).await;
                         (episode, res.unwrap_or(Err(Reject::Done)))
                     }
-                    Some(pb::actor_message::Kind::Discarded(d)) => (0, shared.discarded(d.actor_id, d.count, d.last)),
+                    Some(pb::actor_message::Kind::Discarded(d)) => (0, shared.discarded(d.actor_id, d.count, d.through_episode, d.last)),
                     None => (0, Err(Reject::Malformed { actor: 0, episode: 0, problem: "empty message".to_owned() })),
                 };
                 let policy_version = shared.lock().version;
@@ -789,11 +801,15 @@ impl Shared {
 
     /// The final counts: waits (up to 15 s) for every actor heard from in the last 30 s to say
     /// goodbye, so rollouts still in flight are counted (as late).
+    /// Waits for every actor's goodbye, so the counts written next include all it shipped. An
+    /// actor that has sent nothing for 10 s since the run ended (killed, or cut off) is not
+    /// waited for; nor is anyone past 60 s. Silence before the end does not count: an actor held
+    /// back by the update ratio is silent while its rollout waits.
     fn wait_for_goodbyes(&self) {
-        let wait = Instant::now();
-        while wait.elapsed() < Duration::from_secs(15) {
+        let done_at = Instant::now();
+        while done_at.elapsed() < Duration::from_secs(60) {
             let st = self.lock();
-            if st.actors.values().all(|a| a.stopped || a.last_seen.elapsed() > Duration::from_secs(30)) {
+            if st.actors.values().all(|a| a.stopped || a.last_seen.max(done_at).elapsed() > Duration::from_secs(10)) {
                 break;
             }
             drop(st);

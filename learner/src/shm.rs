@@ -55,7 +55,7 @@ pub fn serve(
             for m in from_reader {
                 let result = match m {
                     Message::Rollout(r) => shared.ingest(r),
-                    Message::Discarded { actor, count, last } => shared.discarded(actor, count, last),
+                    Message::Discarded { actor, count, through, last } => shared.discarded(actor, count, through, last),
                     Message::Malformed { actor, episode, problem } => Err(shared.reject_malformed(actor, episode, problem)),
                 };
                 match result {
@@ -93,7 +93,7 @@ pub fn serve(
                     Ok(Some(sample)) => {
                         let h = *sample.user_header();
                         pending = Some(match h.kind {
-                            KIND_DISCARDED | KIND_LAST => Message::Discarded { actor: h.actor_id, count: h.discarded_since_last, last: h.kind == KIND_LAST },
+                            KIND_DISCARDED | KIND_LAST => Message::Discarded { actor: h.actor_id, count: h.discarded_since_last, through: h.episode, last: h.kind == KIND_LAST },
                             KIND_ROLLOUT => match incoming(&h, sample.payload()) {
                                 Ok(r) => Message::Rollout(r),
                                 Err(problem) => Message::Malformed { actor: h.actor_id, episode: h.episode, problem },
@@ -130,7 +130,7 @@ pub fn serve(
 /// What the reader hands to the ingest thread, in arrival order.
 enum Message {
     Rollout(Incoming),
-    Discarded { actor: u32, count: u64, last: bool },
+    Discarded { actor: u32, count: u64, through: u64, last: bool },
     Malformed { actor: u32, episode: u64, problem: String },
 }
 

@@ -309,7 +309,15 @@ fn bad_rollouts_are_rejected_and_the_run_goes_on() {
             );
             assert!(!status.message().is_empty(), "{what}: the status says why");
         }
+        // A discard report resent after a broken connection (same episodes) counts once.
+        for _ in 0..2 {
+            let msg = pb::ActorMessage { kind: Some(pb::actor_message::Kind::Discarded(pb::Discarded { actor_id: 7, count: 3, last: false, through_episode: 5 })) };
+            let resp = client.submit_rollouts(tokio_stream::iter(vec![msg])).await.expect("discard report");
+            let ack = resp.into_inner().message().await.expect("ack").expect("one ack");
+            assert!(ack.accepted, "{ack:?}");
+        }
         let s = client.status(pb::StatusRequest {}).await.expect("status").into_inner();
+        assert_eq!(s.episodes_discarded, 3, "a resent discard report is not counted twice");
         assert_eq!(s.agent_buffer, 0, "D_A untouched");
         assert_eq!(s.episodes_kept, 0);
         assert!(s.rejected >= 5, "rejections counted: {}", s.rejected);
