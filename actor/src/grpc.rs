@@ -66,9 +66,16 @@ struct Latest {
     heard: std::time::Instant,
 }
 
+/// A subscription silent for this long is renewed, whatever the acks say: renewing costs one
+/// copy of the current weights (ignored if not newer), and a stalled stream (seen in the
+/// service tests under load, cause not found) would otherwise hold an actor that ships nothing
+/// (one discarding by ET) on its old policy.
+const RENEW_SILENT: Duration = Duration::from_secs(3);
+
 /// Keeps a weights subscription open (reconnecting) and stores the newest version. The
-/// subscription is renewed when it ends or fails (each reason logged through `poll`), and when
-/// the learner's acks show it has fallen behind ([`WeightsFeed::learner_at`]).
+/// subscription is renewed when it ends or fails (each reason logged through `poll`), when the
+/// learner's acks show it has fallen behind ([`WeightsFeed::learner_at`]), and after
+/// [`RENEW_SILENT`] without a message.
 pub fn spawn_weights(handle: &Handle, url: String, actor_id: u32, obs_dim: usize, act_dim: usize, patience: Duration) -> WeightsFeed {
     let latest = Arc::new(Mutex::new(Latest { weights: None, fresh: false, error: None, heard: std::time::Instant::now() }));
     let renew = Arc::new(Notify::new());
@@ -89,15 +96,19 @@ pub fn spawn_weights(handle: &Handle, url: String, actor_id: u32, obs_dim: usize
                         let next = tokio::select! {
                             m = stream.message() => m,
                             () = kick.notified() => break "it fell behind the learner's acks".to_owned(),
+                            () = tokio::time::sleep(RENEW_SILENT) => break String::new(),
                         };
                         match next {
                             Ok(Some(w)) => match weights_from_wire(&w, obs_dim, act_dim) {
                                 Ok(w) => {
                                     let done = w.done;
                                     let mut l = lock(&shared);
-                                    l.weights = Some(w);
-                                    l.fresh = true;
                                     l.heard = std::time::Instant::now();
+                                    // A renewed subscription starts with the current weights again.
+                                    if done || l.weights.as_ref().is_none_or(|have| w.version > have.version) {
+                                        l.weights = Some(w);
+                                        l.fresh = true;
+                                    }
                                     if done {
                                         return;
                                     }
@@ -111,7 +122,10 @@ pub fn spawn_weights(handle: &Handle, url: String, actor_id: u32, obs_dim: usize
                 }
                 Err(s) => format!("subscribing failed: {}", s.message()),
             };
-            lock(&shared).error = Some(format!("weights subscription renewed: {why}"));
+            // A silent renewal is routine; the others are worth a line in the log.
+            if !why.is_empty() {
+                lock(&shared).error = Some(format!("weights subscription renewed: {why}"));
+            }
             tokio::time::sleep(Duration::from_millis(200)).await;
         }
     });
