@@ -32,7 +32,7 @@ pub const END: &str = "<!-- awet report: end -->";
 const TASKS: [&str; 4] = ["pendulum", "reacher", "pusher", "fetch_reach"];
 
 /// Overrides the agent's label already shows (or that every run of a setting varies).
-const NAMED: [&str; 9] = ["seed", "online.episodes", "preset", "algo", "awet.enabled", "awet.advantage", "awet.early_termination", "awet.clip", "demos.count"];
+const NAMED: [&str; 10] = ["seed", "online.episodes", "preset", "algo", "awet.enabled", "awet.advantage", "awet.early_termination", "awet.clip", "demos.count", "rlfd.method"];
 
 /// How a run was trained, from its `config.toml`.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -242,7 +242,7 @@ fn plot(task: &str, groups: &[&Group<'_>]) -> Option<String> {
     if series.is_empty() {
         return None;
     }
-    let (w, h, left, right, top, bottom) = (760.0, 420.0, 60.0, 20.0, 30.0, 50.0 + 18.0 * series.len() as f64);
+    let (w, h, left, right, top) = (760.0, 420.0, 60.0, 20.0, 30.0);
     let height = h + 18.0 * series.len() as f64;
     let x_max = series.iter().flat_map(|(_, p)| p.iter().map(|q| q.0)).max().unwrap_or(1).max(1) as f64;
     let px = |x: f64| left + (w - left - right) * x / x_max;
@@ -267,7 +267,7 @@ fn plot(task: &str, groups: &[&Group<'_>]) -> Option<String> {
         let _ = writeln!(s, r#"<polygon points="{} {}" fill="{c}" fill-opacity="0.15" stroke="none"/>"#, upper.join(" "), lower.join(" "));
         let line: Vec<String> = pts.iter().map(|p| format!("{:.1},{:.1}", px(p.0 as f64), py(p.1))).collect();
         let _ = writeln!(s, r#"<polyline points="{}" fill="none" stroke="{c}" stroke-width="2"/>"#, line.join(" "));
-        let ly = h - bottom + 50.0 + 18.0 * i as f64 + 12.0;
+        let ly = h + 18.0 * i as f64 + 12.0;
         let _ = writeln!(s, r#"<rect x="{left}" y="{}" width="14" height="4" fill="{c}"/><text x="{}" y="{ly}">{}</text>"#, ly - 6.0, left + 20.0, xml_escape(name));
     }
     s.push_str("</svg>\n");
