@@ -125,14 +125,23 @@ fn scalar(t: Tensor<1>) -> f64 {
 impl Agent {
     pub fn new(cfg: &Config, obs_dim: usize, act_dim: usize) -> Self {
         let plain = Device::flex();
-        plain.seed(cfg.seed);
         let device = plain.clone().autodiff();
         let h = &cfg.network.hidden;
         // SAC's policy head gives [mean, log σ].
         let heads = if cfg.algo == Algo::Sac { 2 } else { 1 };
-        let actor = Actor::new(obs_dim, heads * act_dim, h, &device);
-        let critic1 = Critic::new(obs_dim, act_dim, h, &device);
-        let critic2 = Critic::new(obs_dim, act_dim, h, &device);
+        // The backend's RNG is one per process: seeding it and drawing the initial weights hold
+        // a lock, so agents built at once on several threads (tests, in-process services) still
+        // start from their own seed's weights.
+        static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
+        let (actor, critic1, critic2) = {
+            let _init = INIT.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+            plain.seed(cfg.seed);
+            (
+                Actor::new(obs_dim, heads * act_dim, h, &device),
+                Critic::new(obs_dim, act_dim, h, &device),
+                Critic::new(obs_dim, act_dim, h, &device),
+            )
+        };
         Agent {
             actor_target: Actor { mlp: actor.mlp.plain_copy(&plain) },
             critic1_target: Critic { mlp: critic1.mlp.plain_copy(&plain) },

@@ -16,7 +16,15 @@ pub struct Mlp {
 impl Mlp {
     pub fn new(input: usize, hidden: &[usize], output: usize, device: &Device) -> Self {
         let sizes: Vec<usize> = std::iter::once(input).chain(hidden.iter().copied()).chain([output]).collect();
-        let layers = sizes.windows(2).map(|w| LinearConfig::new(w[0], w[1]).init(device)).collect();
+        let layers: Vec<Linear> = sizes.windows(2).map(|w| LinearConfig::new(w[0], w[1]).init(device)).collect();
+        // burn draws a parameter lazily, on first use, from the backend's one RNG: draw them all
+        // now, so the weights come from the seed set just before (see `Agent::new`).
+        for l in &layers {
+            let _ = l.weight.val();
+            if let Some(b) = &l.bias {
+                let _ = b.val();
+            }
+        }
         Mlp { layers }
     }
 
