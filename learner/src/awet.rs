@@ -202,29 +202,34 @@ pub struct TanhGaussian {
 /// log π(a|s) = Σ_j [ −ε_j²/2 − log σ_j − ½ log 2π − log(1 − a_j² + 10⁻⁶) ]
 /// ```
 pub fn tanh_gaussian(head: Tensor<2>, eps: Tensor<2>, act: usize) -> TanhGaussian {
-    let (lo, hi) = awet_common::mlp::LOG_STD_RANGE;
-    let mean = head.clone().narrow(1, 0, act);
-    let log_std = head.narrow(1, act, act).clamp(lo, hi);
+    let (mean, log_std) = mean_log_std(head, act);
     let action = (mean.clone() + log_std.clone().exp() * eps.clone()).tanh();
+    TanhGaussian { log_prob: squashed_log_density(eps, log_std, action.clone()), action, mean_action: mean.tanh() }
+}
+
+/// The policy head's `[mean, log σ]` halves, log σ clamped to [`awet_common::mlp::LOG_STD_RANGE`].
+fn mean_log_std(head: Tensor<2>, act: usize) -> (Tensor<2>, Tensor<2>) {
+    let (lo, hi) = awet_common::mlp::LOG_STD_RANGE;
+    (head.clone().narrow(1, 0, act), head.narrow(1, act, act).clamp(lo, hi))
+}
+
+/// `Σ_j [log N(ε_j; 0, 1) − log σ_j − log(1 − a_j² + 10⁻⁶)]`: the density of `a = tanh(m + σ ε)`.
+fn squashed_log_density(eps: Tensor<2>, log_std: Tensor<2>, a: Tensor<2>) -> Tensor<2> {
     let gauss = (eps.square().mul_scalar(-0.5) - log_std).sub_scalar(0.5 * (2.0 * std::f64::consts::PI).ln());
-    let squash = action.clone().square().neg().add_scalar(1.0 + 1e-6).log();
-    TanhGaussian { log_prob: (gauss - squash).sum_dim(1), action, mean_action: mean.tanh() }
+    let squash = a.square().neg().add_scalar(1.0 + 1e-6).log();
+    (gauss - squash).sum_dim(1)
 }
 
 /// `log π(a|s)` of given actions `a` (`[batch, act]`, in (−1, 1)) under the tanh-Gaussian policy
 /// whose last layer is `head`: `u = atanh(a)` (a clamped to ±(1 − 10⁻⁶)), then the density of
 /// [`tanh_gaussian`] at `ε = (u − m) / σ`.
 pub fn tanh_gaussian_log_prob(head: Tensor<2>, a: Tensor<2>, act: usize) -> Tensor<2> {
-    let (lo, hi) = awet_common::mlp::LOG_STD_RANGE;
-    let mean = head.clone().narrow(1, 0, act);
-    let log_std = head.narrow(1, act, act).clamp(lo, hi);
+    let (mean, log_std) = mean_log_std(head, act);
     let a = a.clamp(-1.0 + 1e-6, 1.0 - 1e-6);
     // atanh(a) = ½ ln((1 + a) / (1 − a))
     let u = (a.clone().add_scalar(1.0) / a.clone().neg().add_scalar(1.0)).log().mul_scalar(0.5);
     let eps = (u - mean) / log_std.clone().exp();
-    let gauss = (eps.square().mul_scalar(-0.5) - log_std).sub_scalar(0.5 * (2.0 * std::f64::consts::PI).ln());
-    let squash = a.square().neg().add_scalar(1.0 + 1e-6).log();
-    (gauss - squash).sum_dim(1)
+    squashed_log_density(eps, log_std, a)
 }
 
 /// AWAC's advantage weights (Nair et al. 2020, eq. 8, normalized over the batch as in the
