@@ -75,6 +75,8 @@ pub enum RecordError {
     Env(#[from] EnvError),
     #[error("only {kept} of {wanted} episodes succeeded in {attempts} attempts; the expert is not good enough to record {wanted}")]
     TooFewSuccesses { kept: usize, wanted: usize, attempts: usize },
+    #[error("action noise for recording: {0}")]
+    Noise(String),
 }
 
 impl DemoSet {
@@ -254,13 +256,24 @@ impl DemoSet {
 /// Records `episodes` successful demonstrations of [`TRAIN_EPISODE_STEPS`] steps with `expert`,
 /// trying episode seeds from `seed`'s demo stream in order and keeping only the episodes that
 /// meet the §7 success rule. `progress(kept, attempts)` is called after every attempt.
+///
+/// `noise` > 0 perturbs the executed actions by `N(0, noise)` on the normalized scale (seeded by
+/// the episode seed) and stores the executed ones, so the demonstrations also show the expert
+/// correcting small deviations (DART, Laskey et al. 2017); 0 records the expert as it is.
 pub fn record(
     env: &mut AnyEnv,
     expert: &mut dyn Policy,
     episodes: usize,
     seed: u64,
+    noise: f64,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<DemoSet, RecordError> {
+    use rand::SeedableRng;
+    use rand_distr::Distribution;
+    if !(noise.is_finite() && noise >= 0.0) {
+        return Err(RecordError::Noise(format!("{noise} is not a finite number ≥ 0")));
+    }
+    let gauss = rand_distr::Normal::new(0.0, noise).map_err(|e| RecordError::Noise(e.to_string()))?;
     let max_attempts = 50 * episodes.max(1);
     let mut set = DemoSet::empty(env);
     let spec = env.spec().clone();
@@ -280,10 +293,14 @@ pub fn record(
         let mut distances = Vec::with_capacity(TRAIN_EPISODE_STEPS);
         env.reset(s)?;
         expert.reset(s);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(s ^ 0xda27_0015e);
         let mut ok = true;
         for _ in 0..TRAIN_EPISODE_STEPS {
             ep.observations.extend_from_slice(env.observation());
             expert.act(env, &mut normalized);
+            if noise > 0.0 {
+                normalized.iter_mut().for_each(|a| *a = a.clamp(-1.0, 1.0) + gauss.sample(&mut rng));
+            }
             spec.scale_action(&normalized, &mut action);
             let Ok(out) = env.step(&action) else {
                 ok = false;

@@ -11,7 +11,7 @@ use awet_tests::test_python;
 
 fn recorded(task: TaskName, n: usize) -> DemoSet {
     let mut env = AnyEnv::new(task).expect("make the task");
-    record(&mut env, expert_for(task).as_mut(), n, 3, |_, _| {}).expect("record")
+    record(&mut env, expert_for(task).as_mut(), n, 3, 0.0, |_, _| {}).expect("record")
 }
 
 /// Files round-trip exactly, and numpy reads the same arrays with its own loader.
@@ -97,4 +97,28 @@ fn bad_files_are_refused_with_the_reason() {
     let p = dir.path().join("shape.npz");
     wide.save(&p).expect("save");
     assert!(error_of(&p, None).ends_with("array 'observations' has shape [100, 4], expected [100, 3]"));
+}
+
+/// Recording with action noise is seeded (the same file twice), stores the executed actions
+/// (each step's stored action differs from the unperturbed expert's on the same state), and
+/// keeps only successful episodes.
+#[test]
+fn noisy_recording_is_seeded_and_stores_executed_actions() {
+    let noisy = |noise: f64| {
+        let mut env = AnyEnv::new(TaskName::Reacher).expect("make the task");
+        record(&mut env, expert_for(TaskName::Reacher).as_mut(), 3, 3, noise, |_, _| {}).expect("record")
+    };
+    let (a, b, clean) = (noisy(0.1), noisy(0.1), noisy(0.0));
+    assert_eq!(a, b);
+    assert_eq!(a.episodes(), 3);
+    // An episode seed kept in both: the same first state, a different first action.
+    let (i, j) = (0..3)
+        .find_map(|i| clean.episode_seeds.iter().position(|&s| s == a.episode_seeds[i]).map(|j| (i, j)))
+        .expect("an episode seed kept with and without noise");
+    let (obs, act) = (|k: usize| k * 50 * 10..k * 50 * 10 + 10, |k: usize| k * 50 * 2..k * 50 * 2 + 2);
+    assert_eq!(a.observations[obs(i)], clean.observations[obs(j)]);
+    assert!(a.actions[act(i)] != clean.actions[act(j)], "{:?} vs {:?}", &a.actions[act(i)], &clean.actions[act(j)]);
+    assert!(a.actions.iter().all(|x| (-1.0..=1.0).contains(x)));
+    let mut env = AnyEnv::new(TaskName::Reacher).expect("make the task");
+    assert!(record(&mut env, expert_for(TaskName::Reacher).as_mut(), 1, 3, f64::NAN, |_, _| {}).is_err());
 }
