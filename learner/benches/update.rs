@@ -33,9 +33,10 @@ fn flops(cfg: &Config, n_a: usize, n_e: usize) -> f64 {
     let target = na * (actor + 2.0 * critic);
     // Critics: forward + backward on B_A (and B_E).
     let critics = 2.0 * 3.0 * critic * (na + ne);
-    // Actor step (every policy_delay): actor fwd+bwd, critics fwd + input-backward.
+    // Actor step (every policy_delay): actor fwd+bwd, critics fwd + input-backward only (their
+    // weights are frozen for it).
     let critics_in_actor = if cfg.awet.enabled && cfg.preset == Preset::Paper { 2.0 } else { 1.0 };
-    let actor_step = (na + ne) * (3.0 * actor + critics_in_actor * 3.0 * critic);
+    let actor_step = (na + ne) * (3.0 * actor + critics_in_actor * 2.0 * critic);
     2.0 * (target + critics + actor_step / cfg.online.policy_delay as f64)
 }
 

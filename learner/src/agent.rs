@@ -16,6 +16,7 @@
 //! the loop that feeds it lives in [`crate::trainer`].
 
 use awet_common::mlp::MlpPolicy;
+use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::optim::ModuleOptimizer;
 use burn::tensor::{Device, Tensor};
@@ -209,6 +210,20 @@ impl Agent {
         if self.twin() { q1.min_pair(self.critic2.forward(s, a)) } else { q1 }
     }
 
+    /// Freezes the critics for an actor step, returning the trainable ones for [`Self::thaw`]:
+    /// the actor's loss needs only dQ/da, and backward would otherwise also compute the
+    /// gradient of every critic weight (a third of a critic's cost per row) and throw it away.
+    fn freeze_critics(&mut self) -> (Critic, Critic) {
+        let live = (self.critic1.clone(), self.critic2.clone());
+        self.critic1 = live.0.clone().no_grad();
+        self.critic2 = live.1.clone().no_grad();
+        live
+    }
+
+    fn thaw(&mut self, (c1, c2): (Critic, Critic)) {
+        (self.critic1, self.critic2) = (c1, c2);
+    }
+
     /// Updates done so far.
     pub fn updates(&self) -> u64 {
         self.updates
@@ -285,6 +300,7 @@ impl Agent {
         let (c_l, lambda2) = (self.cfg.awet.c_l, self.cfg.offline.lambda2);
         let mut batch = Batch::default();
         let mut last = f64::NAN;
+        let live = self.freeze_critics();
         for step in 0..steps {
             expert.sample_into(rng, n, &mut batch);
             let (s, a) = (self.states(&batch, false, &self.device), self.actions(&batch, &self.device));
@@ -308,6 +324,7 @@ impl Agent {
             }
             progress(step + 1);
         }
+        self.thaw(live);
         self.actor_target = Actor { mlp: self.actor.mlp.plain_copy(&self.plain) };
         last
     }
@@ -456,6 +473,7 @@ impl Agent {
 
         let delay = if self.cfg.algo == Algo::Td3 { on.policy_delay as u64 } else { 1 };
         if self.updates % delay == 0 {
+            let live = self.freeze_critics();
             let alpha = self.alpha();
             let pa = self.policy_actions(s_a.clone());
             let log_prob = pa.log_prob.map(|l| l.mean());
@@ -508,6 +526,7 @@ impl Agent {
             };
             m.actor_loss = Some(scalar(loss.clone()));
             let mut grads = loss.backward();
+            self.thaw(live);
             let g = GradientsParams::from_module(&mut grads, &self.actor);
             self.actor = self.actor_opt.step(lr, self.actor.clone(), g);
             if let Some(lp) = log_prob.filter(|_| self.cfg.rlfd.method != Rlfd::Awac) {
@@ -633,6 +652,30 @@ mod tests {
         let mut awac_sac = rlfd_agent("awac", "algo=\"sac\"");
         let m = awac_sac.update(&b_a, &b_e);
         assert!(m.actor_loss.is_some_and(f64::is_finite) && m.alpha.is_none() && awac_sac.alpha() == 0.0, "{m:?}");
+    }
+
+    /// Freezing the critics for an actor step computes no critic gradient and leaves the
+    /// actor's gradient as it was (compared through one plain SGD step from the same weights).
+    #[test]
+    fn frozen_critics_keep_the_actor_gradient() {
+        use burn::optim::SgdConfig;
+        let mut a = agent("td3");
+        let b = batch(&mut ChaCha8Rng::seed_from_u64(4), 20);
+        let s = a.states(&b, false, &a.device.clone());
+        let loss = |a: &Agent| a.critic1.forward(s.clone(), a.actor.forward(s.clone())).mean();
+        let sgd_step = |a: &Agent, grads: GradientsParams| SgdConfig::new().init().step(0.1, a.actor.clone(), grads).mlp.export();
+        let mut g = loss(&a).backward();
+        let (live_actor, live_critic) = (GradientsParams::from_module(&mut g, &a.actor), GradientsParams::from_module(&mut g, &a.critic1));
+        let kept = a.freeze_critics();
+        let mut g = loss(&a).backward();
+        let (frozen_actor, frozen_critic) = (GradientsParams::from_module(&mut g, &a.actor), GradientsParams::from_module(&mut g, &a.critic1));
+        assert!(!live_critic.is_empty() && frozen_critic.is_empty(), "{} vs {}", live_critic.len(), frozen_critic.len());
+        let (w_live, w_frozen) = (sgd_step(&a, live_actor), sgd_step(&a, frozen_actor));
+        a.thaw(kept);
+        assert_eq!(w_live, w_frozen);
+        assert_ne!(w_live, a.actor.mlp.export(), "the step moved the actor");
+        let mut g = loss(&a).backward();
+        assert!(!GradientsParams::from_module(&mut g, &a.critic1).is_empty(), "thawed critics train again");
     }
 
     /// Adam on a scalar: the first step is lr · sign(g) (bias-corrected m/√v = g/|g|).
