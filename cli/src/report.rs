@@ -167,6 +167,13 @@ pub fn mean_std(v: &[f64]) -> (f64, f64) {
     (mean, var.sqrt())
 }
 
+/// `mean ± std` with `unit` and `digits` decimals, or the one value with "(one seed)": a
+/// single run has no spread to show.
+fn spread(v: &[f64], digits: usize, unit: &str) -> String {
+    let (m, s) = mean_std(v);
+    if v.len() > 1 { format!("{m:.digits$} ± {s:.digits$}{unit}") } else { format!("{m:.digits$}{unit} (one seed)") }
+}
+
 /// Wilcoxon's signed-rank test on paired differences: `(W+, exact two-sided p, n)`, with zero
 /// differences dropped (Wilcoxon's convention) and tied |d| sharing their average rank; p
 /// counts every one of the 2ⁿ sign assignments at least as far from n(n+1)/4 as W+. `None` past
@@ -301,11 +308,11 @@ fn render(ledger: &Path, records: &[Record], plots: Option<(&Path, &str)>) -> an
     let _ = writeln!(md, "| task | setting | agent | episodes | seeds | success | return | paper, 2000 episodes |");
     let _ = writeln!(md, "|---|---|---|---|---|---|---|---|");
     for g in &gs {
-        let (m, s) = mean_std(&g.success());
+        let success = spread(&g.success(), 1, "%");
         let (ret, _) = mean_std(&g.runs.iter().map(|r| r.mean_return).collect::<Vec<_>>());
         let seeds: Vec<String> = g.runs.iter().map(|r| r.seed.to_string()).collect();
         let paper = g.agent.as_ref().and_then(|a| a.paper(&g.task)).unwrap_or("–");
-        let _ = writeln!(md, "| {} | {} | {} | {} | {} | {m:.1} ± {s:.1}% | {ret:.2} | {paper} |", g.task, g.setting, g.label(), g.episodes, seeds.join(", "));
+        let _ = writeln!(md, "| {} | {} | {} | {} | {} | {success} | {ret:.2} | {paper} |", g.task, g.setting, g.label(), g.episodes, seeds.join(", "));
     }
     let _ = writeln!(md, "\n### Paired Wilcoxon signed-rank tests\n");
     let _ = writeln!(md, "Between settings of one task and budget, over the seeds both ran; with n pairs the smallest possible two-sided p is 2/2ⁿ (0.25 for 3 seeds), so 3 seeds cannot show significance at 0.05.\n");
@@ -338,8 +345,9 @@ fn render(ledger: &Path, records: &[Record], plots: Option<(&Path, &str)>) -> an
     let _ = writeln!(md, "| task | setting | episodes | wall time | per 100 kept episodes |");
     let _ = writeln!(md, "|---|---|---|---|---|");
     for g in &gs {
-        let (m, s) = mean_std(&g.runs.iter().map(|r| r.wall_seconds).collect::<Vec<_>>());
-        let _ = writeln!(md, "| {} | {} | {} | {m:.0} ± {s:.0} s | {:.0} s |", g.task, g.setting, g.episodes, 100.0 * m / g.episodes.max(1) as f64);
+        let walls: Vec<f64> = g.runs.iter().map(|r| r.wall_seconds).collect();
+        let (m, _) = mean_std(&walls);
+        let _ = writeln!(md, "| {} | {} | {} | {} | {:.0} s |", g.task, g.setting, g.episodes, spread(&walls, 0, " s"), 100.0 * m / g.episodes.max(1) as f64);
     }
     if let Some((dir, link)) = plots {
         let _ = writeln!(md, "\n### Learning curves\n");
@@ -462,6 +470,9 @@ mod tests {
         let md = render(Path::new("ledger.jsonl"), &records, Some((&plots, "plots"))).expect("render");
         assert!(md.contains("| reacher | r-awet | AWET-TD3 (reference) | 10 | 0, 1 | 80.0 ± 14.1% | -2.00 | 100% (−1.9) |"), "{md}");
         assert!(md.contains("| reacher | r-td3 | TD3 | 10 | 0, 1 | 40.0 ± 14.1% |"), "{md}");
+        assert!(md.contains("| reacher | r-awet | 10 | 50 ± 0 s | 500 s |"), "{md}");
+        // One run has no spread to show.
+        assert_eq!((spread(&[15.0], 1, "%").as_str(), spread(&[90.0, 70.0], 1, "%").as_str()), ("15.0% (one seed)", "80.0 ± 14.1%"));
         assert!(md.contains("| reacher | 10 | r-awet | r-td3 | 2 | +40.0 | 3 | 0.500 |"), "{md}");
         let svg = std::fs::read_to_string(plots.join("reacher.svg")).expect("plot");
         assert_eq!(svg.matches("<polyline").count(), 2);
