@@ -106,15 +106,13 @@ pub struct RecordArgs {
     pub seed: u64,
     /// Standard deviation of Gaussian noise added to the expert's executed actions (normalized
     /// scale, ≥ 0); the noisy actions are the ones stored. 0 records the expert unperturbed.
-    #[arg(long, default_value_t = 0.0, value_parser = non_negative)]
+    #[arg(long, default_value_t = 0.0, value_parser = noise_sigma)]
     pub noise: f64,
 }
 
-fn non_negative(s: &str) -> Result<f64, String> {
-    match s.parse::<f64>() {
-        Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
-        _ => Err(format!("`{s}` is not a finite number ≥ 0")),
-    }
+fn noise_sigma(s: &str) -> Result<f64, String> {
+    let v = s.parse::<f64>().map_err(|e| format!("`{s}`: {e}"))?;
+    awet_common::demos::check_noise(v).map(|()| v)
 }
 
 #[derive(Debug, Args)]

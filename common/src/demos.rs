@@ -253,6 +253,11 @@ impl DemoSet {
     }
 }
 
+/// The recording noise σ must be finite and ≥ 0.
+pub fn check_noise(noise: f64) -> Result<(), String> {
+    if noise.is_finite() && noise >= 0.0 { Ok(()) } else { Err(format!("{noise} is not a finite number ≥ 0")) }
+}
+
 /// Records `episodes` successful demonstrations of [`TRAIN_EPISODE_STEPS`] steps with `expert`,
 /// trying episode seeds from `seed`'s demo stream in order and keeping only the episodes that
 /// meet the §7 success rule. `progress(kept, attempts)` is called after every attempt.
@@ -269,10 +274,7 @@ pub fn record(
     mut progress: impl FnMut(usize, usize),
 ) -> Result<DemoSet, RecordError> {
     use rand::SeedableRng;
-    use rand_distr::Distribution;
-    if !(noise.is_finite() && noise >= 0.0) {
-        return Err(RecordError::Noise(format!("{noise} is not a finite number ≥ 0")));
-    }
+    check_noise(noise).map_err(RecordError::Noise)?;
     let gauss = rand_distr::Normal::new(0.0, noise).map_err(|e| RecordError::Noise(e.to_string()))?;
     let max_attempts = 50 * episodes.max(1);
     let mut set = DemoSet::empty(env);
@@ -299,7 +301,8 @@ pub fn record(
             ep.observations.extend_from_slice(env.observation());
             expert.act(env, &mut normalized);
             if noise > 0.0 {
-                normalized.iter_mut().for_each(|a| *a = a.clamp(-1.0, 1.0) + gauss.sample(&mut rng));
+                normalized.iter_mut().for_each(|a| *a = a.clamp(-1.0, 1.0));
+                crate::rollout::add_noise(&mut normalized, Some(&gauss), &mut rng);
             }
             spec.scale_action(&normalized, &mut action);
             let Ok(out) = env.step(&action) else {

@@ -70,6 +70,15 @@ pub struct RolloutScratch {
     dtw: DtwScratch,
 }
 
+/// Exploration on the normalized scale: `a ← clip(a + ε, −1, 1)`, `ε ~ noise` per dimension
+/// (none: clipping only).
+pub fn add_noise(action: &mut [f64], noise: Option<&Normal<f64>>, rng: &mut impl Rng) {
+    for a in action.iter_mut() {
+        let eps = noise.map_or(0.0, |n| n.sample(rng));
+        *a = (*a + eps).clamp(-1.0, 1.0);
+    }
+}
+
 /// Rolls out one episode from `seed` into `out`.
 pub fn roll_out(
     env: &mut AnyEnv,
@@ -99,10 +108,7 @@ pub fn roll_out(
             policy.sample(&out.obs[start..start + obs_dim], rng, &mut scratch.normalized);
         } else {
             policy.forward(&out.obs[start..start + obs_dim], &mut scratch.normalized);
-            for a in scratch.normalized.iter_mut() {
-                let eps = noise.as_ref().map_or(0.0, |n| n.sample(rng));
-                *a = (*a + eps).clamp(-1.0, 1.0);
-            }
+            add_noise(&mut scratch.normalized, noise.as_ref(), rng);
         }
         env_spec.scale_action(&scratch.normalized, &mut scratch.action);
         let Ok(o) = env.step(&scratch.action) else {

@@ -241,9 +241,9 @@ impl Shared {
         Ok(reply)
     }
 
-    /// Counts episodes an actor discarded by ET; `last`: the actor has stopped.
     /// Counts `count` discarded episodes of `actor_id`, the last of them episode `through` of its
-    /// stream, unless a message covering `through` was counted already (a resend).
+    /// stream, unless a message covering `through` was counted already (a resend); `last`: the
+    /// actor has stopped.
     pub fn discarded(&self, actor_id: u32, count: u64, through: u64, last: bool) -> Result<(), Reject> {
         let mut st = self.lock();
         let rec = st.actors.get_mut(&actor_id).ok_or(Reject::UnknownActor(actor_id))?;
@@ -799,8 +799,6 @@ impl Shared {
         self.changed.notify_all();
     }
 
-    /// The final counts: waits (up to 15 s) for every actor heard from in the last 30 s to say
-    /// goodbye, so rollouts still in flight are counted (as late).
     /// Waits for every actor's goodbye, so the counts written next include all it shipped. An
     /// actor that has sent nothing for 10 s since the run ended (killed, or cut off) is not
     /// waited for; nor is anyone past 60 s. Silence before the end does not count: an actor held
