@@ -78,6 +78,53 @@ pub struct Agent {
     alpha_opt: ScalarAdam,
     /// The RLfD baselines' agent and demonstration rows together.
     joined: Batch,
+    /// The networks' fixed input scaling (`network.obs_norm`); `None`: raw observations.
+    obs_norm: Option<InputScale>,
+}
+
+/// `(s − mean) / scale` per observation dimension, applied to every network input.
+#[derive(Debug, Clone, PartialEq)]
+pub struct InputScale {
+    pub mean: Vec<f32>,
+    pub scale: Vec<f32>,
+}
+
+impl InputScale {
+    /// Mean and standard deviation of each dimension of `rows` (`dim` values per row); a
+    /// dimension that does not vary keeps scale 1.
+    pub fn fit<'a>(rows: impl Iterator<Item = &'a [f64]>, dim: usize) -> Self {
+        let (mut n, mut sum, mut sq) = (0usize, vec![0.0f64; dim], vec![0.0f64; dim]);
+        for row in rows {
+            n += 1;
+            for (i, &v) in row.iter().enumerate().take(dim) {
+                sum[i] += v;
+                sq[i] += v * v;
+            }
+        }
+        let n = n.max(1) as f64;
+        let mean: Vec<f64> = sum.iter().map(|s| s / n).collect();
+        let scale = sq.iter().zip(&mean).map(|(q, m)| (q / n - m * m).max(0.0).sqrt()).map(|sd| if sd > 1e-6 { sd as f32 } else { 1.0 });
+        InputScale { mean: mean.iter().map(|&m| m as f32).collect(), scale: scale.collect() }
+    }
+
+    /// The rows scaled.
+    fn apply(&self, rows: &[f32]) -> Vec<f32> {
+        let d = self.mean.len();
+        rows.iter().enumerate().map(|(k, v)| (v - self.mean[k % d]) / self.scale[k % d]).collect()
+    }
+
+    /// A first layer (`[in, out]` weight, bias) that takes raw observations and computes what
+    /// `layer` computes on scaled ones: `W' = W / scale` by input row, `b' = b − Σ_i W'_i mean_i`.
+    fn fold(&self, (shape, mut w, mut b): (Vec<usize>, Vec<f32>, Vec<f32>)) -> (Vec<usize>, Vec<f32>, Vec<f32>) {
+        let out = shape.get(1).copied().unwrap_or(0);
+        for (i, (m, sc)) in self.mean.iter().zip(&self.scale).enumerate() {
+            for j in 0..out {
+                w[i * out + j] /= sc;
+                b[j] -= w[i * out + j] * m;
+            }
+        }
+        (shape, w, b)
+    }
 }
 
 /// Adam on one scalar (SAC's log α), with PyTorch's defaults (β = 0.9, 0.999; ε = 1e-8).
@@ -164,6 +211,7 @@ impl Agent {
             log_alpha: cfg.online.sac_alpha.ln(),
             alpha_opt: ScalarAdam::default(),
             joined: Batch::default(),
+            obs_norm: None,
         }
     }
 
@@ -242,14 +290,29 @@ impl Agent {
         }
     }
 
-    /// The current policy as plain weights, for rollouts, evaluation and saving.
+    /// Scales every network input by `scale` from now on (set before any training: the
+    /// networks learn in the scaled inputs).
+    pub fn set_input_scale(&mut self, scale: InputScale) {
+        self.obs_norm = Some(scale);
+    }
+
+    /// The current policy as plain weights on raw observations (the input scaling folded into
+    /// its first layer), for rollouts, evaluation and saving.
     pub fn policy(&self) -> MlpPolicy {
-        let policy = MlpPolicy::from_layers(self.actor.mlp.export());
+        let mut layers = self.actor.mlp.export();
+        if let (Some(norm), Some(first)) = (&self.obs_norm, layers.first_mut()) {
+            *first = norm.fold(std::mem::take(first));
+        }
+        let policy = MlpPolicy::from_layers(layers);
         if self.sac() { policy.into_gaussian() } else { policy }
     }
 
     fn states(&self, b: &Batch, next: bool, device: &Device) -> Tensor<2> {
-        matrix(if next { &b.next_obs } else { &b.obs }, b.len, self.obs_dim, device)
+        let rows = if next { &b.next_obs } else { &b.obs };
+        match &self.obs_norm {
+            None => matrix(rows, b.len, self.obs_dim, device),
+            Some(norm) => matrix(&norm.apply(rows), b.len, self.obs_dim, device),
+        }
     }
     fn actions(&self, b: &Batch, device: &Device) -> Tensor<2> {
         matrix(&b.act, b.len, self.act_dim, device)
@@ -566,6 +629,32 @@ mod tests {
     fn batch(rng: &mut impl Rng, n: usize) -> Batch {
         let mut v = |k: usize| (0..k).map(|_| rng.random_range(-1.0f32..1.0)).collect::<Vec<_>>();
         Batch { len: n, obs: v(n * 10), act: v(n * 2), rew: v(n), next_obs: v(n * 10), done: vec![0.0; n], q_e: v(n) }
+    }
+
+    #[test]
+    fn input_scale_fits_the_rows_and_folds_into_the_exported_policy() {
+        let rows = [[1.0, 5.0, -2.0], [3.0, 5.0, 0.0], [2.0, 5.0, 2.0]];
+        let scale = InputScale::fit(rows.iter().map(|r| &r[..]), 3);
+        assert_eq!(scale.mean, vec![2.0, 5.0, 0.0]);
+        // Population std; the constant dimension keeps scale 1.
+        let want = [(2.0f32 / 3.0).sqrt(), 1.0, (8.0f32 / 3.0).sqrt()];
+        assert!(scale.scale.iter().zip(want).all(|(s, w)| (s - w).abs() < 1e-6), "{:?}", scale.scale);
+
+        let mut a = agent("td3");
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let b = batch(&mut rng, 5);
+        let mean: Vec<f32> = (0..10).map(|i| 0.3 * i as f32 - 1.0).collect();
+        let std: Vec<f32> = (0..10).map(|i| 0.05 + 0.4 * i as f32).collect();
+        a.set_input_scale(InputScale { mean: mean.clone(), scale: std.clone() });
+        let scaled: Vec<f32> = b.obs.iter().enumerate().map(|(k, v)| (v - mean[k % 10]) / std[k % 10]).collect();
+        let net = a.actor.forward(matrix(&scaled, 5, 10, &a.device)).inner().into_data().try_to_vec::<f32>().expect("f32");
+        let mut policy = a.policy();
+        for (row, want) in b.obs.chunks(10).zip(net.chunks(2)) {
+            let raw: Vec<f64> = row.iter().map(|&v| v as f64).collect();
+            let mut got = [0.0; 2];
+            policy.forward(&raw, &mut got);
+            assert!(got.iter().zip(want).all(|(g, &w)| (g - w as f64).abs() < 1e-4), "{got:?} against {want:?}");
+        }
     }
 
     fn run(algo: &str) -> (Vec<bool>, bool, [f64; 2]) {

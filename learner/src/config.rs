@@ -76,6 +76,19 @@ pub struct DemosConfig {
 pub struct NetworkConfig {
     pub hidden: Vec<usize>,
     pub lr: f64,
+    pub obs_norm: ObsNorm,
+}
+
+/// The networks' input scaling.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ObsNorm {
+    /// Raw observations.
+    None,
+    /// `(s − mean) / std` per observation dimension, with the mean and standard deviation of
+    /// the demonstrations' observations (fixed before the offline stage; raw where there are no
+    /// demonstrations). Folded into the first layer of every exported policy.
+    Demos,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -334,6 +347,8 @@ mod tests {
         assert!(e.ends_with("rlfd.method = \"awac\" is a baseline of its own: set awet.enabled = false to run it"), "{e}");
         let e = load_with(&["awet.enabled=false", "rlfd.method=\"awac\"", "rlfd.awac_lambda=0"]).err().unwrap_or_default();
         assert!(e.ends_with("rlfd.awac_lambda must be positive, got 0"), "{e}");
+        let e = load_with(&["network.obs_norm=\"zscore\""]).err().unwrap_or_default();
+        assert!(e.contains("unknown variant `zscore`") && e.contains("network.obs_norm"), "{e}");
         let e = load_with(&["online.sac_alpha=-1"]).err().unwrap_or_default();
         assert!(e.ends_with("online.sac_alpha must be positive, got -1"), "{e}");
     }
