@@ -210,12 +210,13 @@ impl AgentBuffer {
         self.len = (self.len + 1).min(self.capacity);
     }
 
-    /// Appends every transition of a kept episode (none ends in a terminal state: the tasks
-    /// only truncate).
-    pub fn push_episode(&mut self, ep: &Episode) {
+    /// Appends every transition of a kept episode; `last_done` marks its last step terminal
+    /// (`online.time_limit = "terminal"`: the tasks only truncate, at T).
+    pub fn push_episode(&mut self, ep: &Episode, last_done: bool) {
         let (o, a) = (self.store.obs_dim, self.store.act_dim);
         for t in 0..ep.steps {
-            self.push(&ep.obs[t * o..(t + 1) * o], &ep.act[t * a..(t + 1) * a], ep.rew[t], &ep.next_obs[t * o..(t + 1) * o], false);
+            let done = last_done && t + 1 == ep.steps;
+            self.push(&ep.obs[t * o..(t + 1) * o], &ep.act[t * a..(t + 1) * a], ep.rew[t], &ep.next_obs[t * o..(t + 1) * o], done);
         }
     }
 
@@ -245,5 +246,27 @@ mod tests {
         seen.dedup();
         assert_eq!(seen, vec![2, 3, 4]);
         assert!(batch.rew.iter().zip(&batch.obs).all(|(r, o)| *r == -*o));
+    }
+
+    /// `online.time_limit`: only an episode's last step is stored terminal, and only when asked.
+    #[test]
+    fn push_episode_marks_only_the_last_step_terminal() {
+        let steps = 4;
+        let ep = Episode {
+            steps,
+            obs: (0..steps).map(|t| t as f64).collect(),
+            act: vec![0.0; steps],
+            rew: vec![-1.0; steps],
+            next_obs: (1..=steps).map(|t| t as f64).collect(),
+            episode_return: -(steps as f64),
+            dtw: None,
+            kept: true,
+            failed: false,
+        };
+        for last_done in [false, true] {
+            let mut b = AgentBuffer::new(1, 1, 10);
+            b.push_episode(&ep, last_done);
+            assert_eq!(b.store.done[..steps], [0.0, 0.0, 0.0, if last_done { 1.0 } else { 0.0 }]);
+        }
     }
 }

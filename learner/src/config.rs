@@ -117,6 +117,20 @@ pub struct OnlineConfig {
     pub updates_per_step: f64,
     /// SAC's initial entropy temperature α (tuned from there).
     pub sac_alpha: f64,
+    pub time_limit: TimeLimit,
+}
+
+/// How D_A stores the step at which an episode reaches its time limit T (no task has a true
+/// terminal state; the observation does not hold the time).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TimeLimit {
+    /// `d = 0`: TD targets bootstrap through the time limit (the infinite-horizon value).
+    Bootstrap,
+    /// `d = 1` on the last step: TD targets end at T, as eq. 1 ends the experts' returns Q_E,
+    /// and as the authors' code (Stable-Baselines3 1.0, which stores the time limit's `done`)
+    /// trains.
+    Terminal,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -349,6 +363,8 @@ mod tests {
         assert!(e.ends_with("rlfd.awac_lambda must be positive, got 0"), "{e}");
         let e = load_with(&["network.obs_norm=\"zscore\""]).err().unwrap_or_default();
         assert!(e.contains("unknown variant `zscore`") && e.contains("network.obs_norm"), "{e}");
+        let e = load_with(&["online.time_limit=\"truncate\""]).err().unwrap_or_default();
+        assert!(e.contains("unknown variant `truncate`") && e.contains("online.time_limit"), "{e}");
         let e = load_with(&["online.sac_alpha=-1"]).err().unwrap_or_default();
         assert!(e.ends_with("online.sac_alpha must be positive, got -1"), "{e}");
     }

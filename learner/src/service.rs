@@ -37,7 +37,7 @@ use tonic::{Request, Response, Status, Streaming};
 
 use crate::agent::{Agent, UpdateMetrics};
 use crate::buffer::{AgentBuffer, Batch};
-use crate::config::Config;
+use crate::config::{Config, TimeLimit};
 use crate::rundir::{io_error, RunDir};
 use crate::trainer::{early_termination, offline_stage, Means, Offline, Phase, Report, Summary, TrainError};
 
@@ -295,13 +295,14 @@ impl Shared {
         }
         let (o, a) = (self.obs_dim, self.act_dim);
         let to64 = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<f64>>();
+        let last_done = self.cfg.online.time_limit == TimeLimit::Terminal;
         for t in 0..r.steps {
             st.d_a.push(
                 &to64(&r.obs[t * o..(t + 1) * o]),
                 &to64(&r.act[t * a..(t + 1) * a]),
                 r.rew[t] as f64,
                 &to64(&r.next_obs[t * o..(t + 1) * o]),
-                false,
+                last_done && t + 1 == r.steps,
             );
         }
         st.episodes_kept += 1;

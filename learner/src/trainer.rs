@@ -30,7 +30,7 @@ use serde::Serialize;
 
 use crate::agent::{Agent, InputScale, UpdateMetrics};
 use crate::buffer::{AgentBuffer, Batch, ExpertBuffer};
-use crate::config::{Config, ObsNorm, Rlfd};
+use crate::config::{Config, ObsNorm, Rlfd, TimeLimit};
 use crate::rundir::RunDir;
 
 /// The run's summary, written as `report.json`.
@@ -297,7 +297,7 @@ pub fn run(cfg: &Config, run_dir: &Path, log: &mut dyn FnMut(&str)) -> Result<Re
         } else if !keep {
             discarded += 1;
         } else {
-            d_a.push_episode(&episode);
+            d_a.push_episode(&episode, cfg.online.time_limit == TimeLimit::Terminal);
             kept += 1;
             line.kept_index = Some(kept);
             let n_updates = (episode.steps as f64 * cfg.online.updates_per_step).round() as usize;
