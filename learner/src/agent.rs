@@ -27,6 +27,7 @@ use rand_distr::{Distribution, Normal};
 use crate::awet::{self, AgentAdvantage};
 use crate::buffer::{AgentBuffer, Batch, ExpertBuffer};
 use crate::config::{Advantage, Algo, Config, Preset, Rlfd};
+use crate::fpu::FlushDenormals;
 use crate::nets::{matrix, Actor, Critic};
 
 /// What one update measured.
@@ -321,6 +322,7 @@ impl Agent {
     /// Critic pre-training (eq. 2) on D_E for `steps` steps; then the targets copy the critics.
     /// Returns the last step's losses.
     pub fn pretrain_critics(&mut self, expert: &ExpertBuffer, steps: usize, rng: &mut ChaCha8Rng, mut progress: impl FnMut(usize)) -> [f64; 2] {
+        let _ftz = FlushDenormals::new();
         let (n, lr, lambda1) = (self.cfg.offline.batch_size, self.cfg.network.lr, self.cfg.offline.lambda1);
         let mut batch = Batch::default();
         let mut last = [f64::NAN; 2];
@@ -359,6 +361,7 @@ impl Agent {
     /// Actor pre-training (eq. 5, or the reference's form) on D_E; then the target copies the
     /// actor. Returns the last step's loss.
     pub fn pretrain_actor(&mut self, expert: &ExpertBuffer, steps: usize, rng: &mut ChaCha8Rng, mut progress: impl FnMut(usize)) -> f64 {
+        let _ftz = FlushDenormals::new();
         let (n, lr) = (self.cfg.offline.batch_size, self.cfg.network.lr);
         let (c_l, lambda2) = (self.cfg.awet.c_l, self.cfg.offline.lambda2);
         let mut batch = Batch::default();
@@ -400,6 +403,7 @@ impl Agent {
     /// # Shapes
     /// `agent` and `expert` as [`Agent::sample`] fills them.
     pub fn update(&mut self, agent: &Batch, expert: &Batch) -> UpdateMetrics {
+        let _ftz = FlushDenormals::new();
         if self.cfg.rlfd.method == Rlfd::None {
             return self.update_rows(agent, expert);
         }

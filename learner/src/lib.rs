@@ -5,6 +5,7 @@
 //! - [`awet`]: AWET's equations, one function each, pure.
 //! - [`buffer`]: the expert buffer D_E (with Monte-Carlo returns) and the agent ring buffer D_A.
 //! - [`agent`]: the TD3-based agent: offline stage and online update.
+//! - [`fpu`]: denormal floats flushed to zero while the networks train.
 //! - [`trainer`]: the single-process trainer (the paper's loop) and its run directory.
 //! - [`rundir`]: the run directory both learners write.
 //! - [`service`]: the distributed learner: gRPC service, ingest, pacing, weight broadcast.
@@ -14,6 +15,7 @@ pub mod agent;
 pub mod awet;
 pub mod buffer;
 pub mod config;
+pub mod fpu;
 pub mod nets;
 pub mod rundir;
 pub mod service;
