@@ -44,6 +44,34 @@ impl Batch {
     }
 }
 
+/// An element of the rows D_A stores (as f32): f64 from the trainer's episodes, f32 off the wire.
+pub trait Scalar: Copy {
+    fn to_f32(self) -> f32;
+}
+
+impl Scalar for f32 {
+    fn to_f32(self) -> f32 {
+        self
+    }
+}
+
+impl Scalar for f64 {
+    fn to_f32(self) -> f32 {
+        self as f32
+    }
+}
+
+/// One rollout's rows, row-major: `obs` and `next_obs` `[steps, obs_dim]`, `act`
+/// `[steps, act_dim]`, `rew` `[steps]`.
+#[derive(Debug, Clone, Copy)]
+pub struct Rows<'a, T> {
+    pub steps: usize,
+    pub obs: &'a [T],
+    pub act: &'a [T],
+    pub rew: &'a [T],
+    pub next_obs: &'a [T],
+}
+
 /// Transitions stored column by column.
 #[derive(Debug, Clone)]
 struct Store {
@@ -153,6 +181,11 @@ impl ExpertBuffer {
         self.len() == 0
     }
 
+    /// Length of one observation row.
+    pub fn obs_dim(&self) -> usize {
+        self.store.obs_dim
+    }
+
     pub fn sample_into(&self, rng: &mut impl Rng, n: usize, out: &mut Batch) {
         self.store.sample_into(self.len(), rng, n, out);
     }
@@ -193,31 +226,37 @@ impl AgentBuffer {
     }
 
     /// Appends one transition, overwriting the oldest when full.
-    pub fn push(&mut self, obs: &[f64], act: &[f64], rew: f64, next_obs: &[f64], done: bool) {
+    pub fn push<T: Scalar>(&mut self, obs: &[T], act: &[T], rew: T, next_obs: &[T], done: bool) {
         let (o, a, i) = (self.store.obs_dim, self.store.act_dim, self.head);
         for (d, s) in self.store.obs[i * o..(i + 1) * o].iter_mut().zip(obs) {
-            *d = *s as f32;
+            *d = s.to_f32();
         }
         for (d, s) in self.store.next_obs[i * o..(i + 1) * o].iter_mut().zip(next_obs) {
-            *d = *s as f32;
+            *d = s.to_f32();
         }
         for (d, s) in self.store.act[i * a..(i + 1) * a].iter_mut().zip(act) {
-            *d = *s as f32;
+            *d = s.to_f32();
         }
-        self.store.rew[i] = rew as f32;
+        self.store.rew[i] = rew.to_f32();
         self.store.done[i] = done as u8 as f32;
         self.head = (self.head + 1) % self.capacity;
         self.len = (self.len + 1).min(self.capacity);
     }
 
-    /// Appends every transition of a kept episode; `last_done` marks its last step terminal
-    /// (`online.time_limit = "terminal"`: the tasks only truncate, at T).
-    pub fn push_episode(&mut self, ep: &Episode, last_done: bool) {
+    /// Appends every transition of a kept rollout, the trainer's (f64) or one off the wire
+    /// (f32); `last_done` marks its last step terminal (`online.time_limit = "terminal"`: the
+    /// tasks only truncate, at T).
+    pub fn push_rollout<T: Scalar>(&mut self, r: Rows<'_, T>, last_done: bool) {
         let (o, a) = (self.store.obs_dim, self.store.act_dim);
-        for t in 0..ep.steps {
-            let done = last_done && t + 1 == ep.steps;
-            self.push(&ep.obs[t * o..(t + 1) * o], &ep.act[t * a..(t + 1) * a], ep.rew[t], &ep.next_obs[t * o..(t + 1) * o], done);
+        for t in 0..r.steps {
+            let done = last_done && t + 1 == r.steps;
+            self.push(&r.obs[t * o..(t + 1) * o], &r.act[t * a..(t + 1) * a], r.rew[t], &r.next_obs[t * o..(t + 1) * o], done);
         }
+    }
+
+    /// [`AgentBuffer::push_rollout`] of an episode the trainer rolled out.
+    pub fn push_episode(&mut self, ep: &Episode, last_done: bool) {
+        self.push_rollout(Rows { steps: ep.steps, obs: &ep.obs, act: &ep.act, rew: &ep.rew, next_obs: &ep.next_obs }, last_done);
     }
 
     pub fn sample_into(&self, rng: &mut impl Rng, n: usize, out: &mut Batch) {
@@ -268,5 +307,33 @@ mod tests {
             b.push_episode(&ep, last_done);
             assert_eq!(b.store.done[..steps], [0.0, 0.0, 0.0, if last_done { 1.0 } else { 0.0 }]);
         }
+    }
+
+    /// A rollout off the wire (f32 rows) is stored as the trainer's episode (f64) is.
+    #[test]
+    fn wire_rows_are_stored_as_episodes_are() {
+        let (steps, o, a) = (3, 2, 1);
+        let f = |n: usize, k: f64| (0..n).map(|i| k + 0.25 * i as f64).collect::<Vec<f64>>();
+        let ep = Episode {
+            steps,
+            obs: f(steps * o, 1.0),
+            act: f(steps * a, -0.5),
+            rew: f(steps, -2.0),
+            next_obs: f(steps * o, 1.5),
+            episode_return: 0.0,
+            dtw: None,
+            kept: true,
+            failed: false,
+        };
+        let f32s = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();
+        let (obs, act, rew, next_obs) = (f32s(&ep.obs), f32s(&ep.act), f32s(&ep.rew), f32s(&ep.next_obs));
+        let (mut from_ep, mut from_wire) = (AgentBuffer::new(o, a, 10), AgentBuffer::new(o, a, 10));
+        from_ep.push_episode(&ep, true);
+        from_wire.push_rollout(Rows { steps, obs: &obs, act: &act, rew: &rew, next_obs: &next_obs }, true);
+        assert_eq!(from_wire.len(), steps);
+        let (x, y) = (&from_ep.store, &from_wire.store);
+        assert_eq!((&x.obs, &x.act, &x.rew, &x.next_obs, &x.done), (&y.obs, &y.act, &y.rew, &y.next_obs, &y.done));
+        assert_eq!(y.obs[..steps * o], obs[..]);
+        assert_eq!(y.done[..steps], [0.0, 0.0, 1.0]);
     }
 }

@@ -36,7 +36,7 @@ use tonic::transport::server::TcpIncoming;
 use tonic::{Request, Response, Status, Streaming};
 
 use crate::agent::{Agent, UpdateMetrics};
-use crate::buffer::{AgentBuffer, Batch};
+use crate::buffer::{AgentBuffer, Batch, Rows};
 use crate::config::{Config, TimeLimit};
 use crate::rundir::{io_error, RunDir};
 use crate::trainer::{early_termination, offline_stage, Means, Offline, Phase, Report, Summary, TrainError};
@@ -293,18 +293,8 @@ impl Shared {
             }
             st = self.changed.wait_timeout(st, Duration::from_millis(200)).map(|(g, _)| g).unwrap_or_else(|p| p.into_inner().0);
         }
-        let (o, a) = (self.obs_dim, self.act_dim);
-        let to64 = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<f64>>();
-        let last_done = self.cfg.online.time_limit == TimeLimit::Terminal;
-        for t in 0..r.steps {
-            st.d_a.push(
-                &to64(&r.obs[t * o..(t + 1) * o]),
-                &to64(&r.act[t * a..(t + 1) * a]),
-                r.rew[t] as f64,
-                &to64(&r.next_obs[t * o..(t + 1) * o]),
-                last_done && t + 1 == r.steps,
-            );
-        }
+        let rows = Rows { steps: r.steps, obs: &r.obs, act: &r.act, rew: &r.rew, next_obs: &r.next_obs };
+        st.d_a.push_rollout(rows, self.cfg.online.time_limit == TimeLimit::Terminal);
         st.episodes_kept += 1;
         st.steps_kept += r.steps as u64;
         let (version, kept_index) = (st.version, st.episodes_kept);

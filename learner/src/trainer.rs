@@ -176,7 +176,7 @@ pub fn offline_stage(
     let half = cfg.online.episode_steps / 2;
     let obs_dim = set.obs_dim;
     let d_e = ExpertBuffer::new(&set, cfg.demos.count, cfg.online.gamma, rng);
-    scale_inputs(cfg, agent, &d_e, set.obs_dim, log);
+    scale_inputs(cfg, agent, &d_e, log);
     let prefixes: Vec<Seq<'_>> = d_e.episodes.iter().map(|e| Seq::new(&e[..half * obs_dim], obs_dim)).collect();
     let s = s_th(&prefixes, cfg.awet.s_th, cfg.dtw_band());
     log(&format!("D_E: {} transitions from {} demos, mean Q_E {:.3}, S_th = {s:.4}", d_e.len(), cfg.demos.count, d_e.mean_q_e()));
@@ -199,10 +199,11 @@ pub fn offline_stage(
 }
 
 /// `network.obs_norm = "demos"`: the networks' inputs scaled by D_E's observation statistics.
-fn scale_inputs(cfg: &Config, agent: &mut Agent, d_e: &ExpertBuffer, dim: usize, log: &mut dyn FnMut(&str)) {
+fn scale_inputs(cfg: &Config, agent: &mut Agent, d_e: &ExpertBuffer, log: &mut dyn FnMut(&str)) {
     if cfg.network.obs_norm != ObsNorm::Demos {
         return;
     }
+    let dim = d_e.obs_dim();
     let scale = InputScale::fit(d_e.episodes.iter().flat_map(|ep| ep.chunks_exact(dim)), dim);
     log(&format!("network inputs scaled by D_E: std {:?}", scale.scale.iter().map(|s| format!("{s:.3}")).collect::<Vec<_>>()));
     agent.set_input_scale(scale);
@@ -216,7 +217,7 @@ fn rlfd_offline_stage(cfg: &Config, agent: &mut Agent, rng: &mut ChaCha8Rng, log
     }
     let set = load_or_record_demos(cfg, log)?;
     let d_e = ExpertBuffer::new(&set, cfg.demos.count, cfg.online.gamma, rng);
-    scale_inputs(cfg, agent, &d_e, set.obs_dim, log);
+    scale_inputs(cfg, agent, &d_e, log);
     log(&format!("D_E: {} transitions from {} demos in the replay buffer", d_e.len(), cfg.demos.count));
     let t0 = Instant::now();
     if cfg.rlfd.method == Rlfd::Awac {
