@@ -25,11 +25,7 @@ fn quick(budget: u64) -> Vec<String> {
         format!("eval.every={}", budget / 2),
         "eval.episodes=5".into(),
         "service.weights_every=25".into(),
-        // Two episodes (T = 50) ahead of the updates at most, for all actors together: an actor
-        // then waits for at least 50 updates (two broadcasts) before its third episode ships, so
-        // "the actor's policy advanced" cannot be lost to a fast actor finishing its share on v0
-        // while a loaded machine delays the learner (seen with 200: 5 of 8 episodes on v0).
-        "service.max_ahead_steps=100".into(),
+        "service.max_ahead_steps=200".into(),
     ]
     .to_vec()
 }
