@@ -2,10 +2,11 @@
 //!
 //! As training goes on, some of Adam's second moments, gradients and activations fall below
 //! `f32::MIN_POSITIVE` (about 1.2e-38). x86 handles such subnormal operands in microcode, tens of
-//! times slower than normal ones, and a Reacher run spent a third of its time there
-//! (docs/RESULTS.md, "Update time"). PyTorch sets the same flags for the same reason
-//! (`torch.set_flush_denormal`). The guard sets them for the current thread only and restores the
-//! previous mode when dropped, so MuJoCo's physics on the same thread is left as it was.
+//! times slower than normal ones: a 50-episode Reacher run took 106 s with them and 67 s
+//! without (docs/RESULTS.md, "In real runs: subnormal floats"). PyTorch sets the same flags
+//! for the same reason (`torch.set_flush_denormal`). The guard sets them for the current thread
+//! only and restores the previous mode when dropped, so MuJoCo's physics on the same thread is
+//! left as it was.
 
 /// Flush-to-zero and denormals-are-zero on this thread while alive (x86-64: MXCSR bits FTZ and
 /// DAZ; aarch64: FPCR.FZ; elsewhere nothing).
