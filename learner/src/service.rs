@@ -11,7 +11,8 @@
 //! Pacing: the trainer never runs ahead of its data (updates ≤ ratio × kept steps), and ingest
 //! holds a rollout back while kept steps exceed updates / ratio by more than
 //! `service.max_ahead_steps`, which in turn stalls the actor that sent it; so policy lag stays
-//! bounded. In lockstep mode the single actor also waits for the weights that follow its last
+//! bounded. Held rollouts are stored in arrival order, so no actor starves another. The
+//! periodic evaluations run on their own thread, beside the updates. In lockstep mode the single actor also waits for the weights that follow its last
 //! kept episode, which is the paper's loop.
 
 use std::collections::{BTreeMap, HashSet, VecDeque};
@@ -21,7 +22,7 @@ use std::pin::Pin;
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
-use awet_common::eval::evaluate;
+use awet_common::eval::{evaluate, EvalReport};
 use awet_common::mlp::MlpPolicy;
 use awet_common::tasks::{AnyEnv, Env};
 use awet_proto::v1 as pb;
@@ -170,6 +171,10 @@ struct State {
     pending: VecDeque<IngestLine>,
     rate: VecDeque<(Instant, u64)>,
     done: bool,
+    /// Tickets of the rollouts waiting in ingest, oldest first; only the oldest may be stored,
+    /// so held actors are admitted in arrival order.
+    waiting: VecDeque<u64>,
+    next_ticket: u64,
 }
 
 /// What every request handler and the trainer thread share.
@@ -273,25 +278,16 @@ impl Shared {
             rec.discarded += r.discarded_since_last;
             st.episodes_discarded += r.discarded_since_last;
         }
-        loop {
-            self.check_known(&mut st, &r)?;
-            if st.actors.get(&r.actor_id).is_some_and(|a| a.received.contains(&r.episode)) {
-                return Ok(());
-            }
-            if st.done {
-                if let Some(rec) = st.actors.get_mut(&r.actor_id) {
-                    rec.late += 1;
-                    rec.last_seen = Instant::now();
-                }
-                return Err(Reject::Done);
-            }
-            // The budget is full: hold the actor until the run ends, then refuse (late).
-            let full = st.episodes_kept >= self.cfg.online.episodes as u64;
-            let ahead = st.steps_kept as f64 - self.steps_trained(st.updates);
-            if !full && (ahead + r.steps as f64 <= self.cfg.service.max_ahead_steps as f64 || st.steps_kept == 0) {
-                break;
-            }
-            st = self.changed.wait_timeout(st, Duration::from_millis(200)).map(|(g, _)| g).unwrap_or_else(|p| p.into_inner().0);
+        let ticket = st.next_ticket;
+        st.next_ticket += 1;
+        st.waiting.push_back(ticket);
+        let (mut st, admitted) = self.wait_for_room(st, &r, ticket);
+        st.waiting.retain(|&t| t != ticket);
+        if !matches!(admitted, Ok(true)) {
+            // The next ticket may be stored now.
+            drop(st);
+            self.changed.notify_all();
+            return admitted.map(|_| ());
         }
         let rows = Rows { steps: r.steps, obs: &r.obs, act: &r.act, rew: &r.rew, next_obs: &r.next_obs };
         st.d_a.push_rollout(rows, self.cfg.online.time_limit == TimeLimit::Terminal);
@@ -321,6 +317,35 @@ impl Shared {
         drop(st);
         self.changed.notify_all();
         Ok(())
+    }
+
+    /// Waits, holding ticket `ticket`, until `r` may be stored: it is the oldest waiting
+    /// rollout and the actors are no more than `service.max_ahead_steps` ahead of the updates.
+    /// `Ok(false)`: a duplicate of a rollout already stored. The caller removes the ticket.
+    fn wait_for_room<'a>(&self, mut st: MutexGuard<'a, State>, r: &Incoming, ticket: u64) -> (MutexGuard<'a, State>, Result<bool, Reject>) {
+        loop {
+            if let Err(e) = self.check_known(&mut st, r) {
+                return (st, Err(e));
+            }
+            if st.actors.get(&r.actor_id).is_some_and(|a| a.received.contains(&r.episode)) {
+                return (st, Ok(false));
+            }
+            if st.done {
+                if let Some(rec) = st.actors.get_mut(&r.actor_id) {
+                    rec.late += 1;
+                    rec.last_seen = Instant::now();
+                }
+                return (st, Err(Reject::Done));
+            }
+            // The budget is full: hold the actor until the run ends, then refuse (late).
+            let full = st.episodes_kept >= self.cfg.online.episodes as u64;
+            let ahead = st.steps_kept as f64 - self.steps_trained(st.updates);
+            let room = ahead + r.steps as f64 <= self.cfg.service.max_ahead_steps as f64 || st.steps_kept == 0;
+            if !full && room && st.waiting.front() == Some(&ticket) {
+                return (st, Ok(true));
+            }
+            st = self.changed.wait_timeout(st, Duration::from_millis(200)).map(|(g, _)| g).unwrap_or_else(|p| p.into_inner().0);
+        }
     }
 
     /// Counts a malformed message that never became an [`Incoming`].
@@ -569,6 +594,7 @@ pub fn run(cfg: &Config, run_dir: &Path, log: &mut dyn FnMut(&str)) -> Result<Re
     let mut next_eval = cfg.eval.every as u64;
     let mut sum = Summary::default();
     let mut line_episode: Option<IngestLine> = None;
+    let evaluator = Evaluator::spawn(cfg, &shared)?;
     loop {
         match shared.wait_for_work(broadcast.since > 0, log) {
             Work::Update => {}
@@ -599,22 +625,15 @@ pub fn run(cfg: &Config, run_dir: &Path, log: &mut dyn FnMut(&str)) -> Result<Re
             out.metric(&metrics_line(&std::mem::take(&mut sum), ep, updates, out.elapsed()))?;
             if kept_index >= next_eval && kept_index < budget {
                 next_eval += cfg.eval.every as u64;
-                let report = evaluate(&mut eval_env, &mut agent.policy(), cfg.eval.episodes, cfg.seed);
-                shared.lock().last_eval = Some((report.success_rate, kept_index));
-                out.eval(kept_index as usize, updates, &report)?;
-                let st = shared.status();
-                log(&format!(
-                    "episode {kept_index}/{budget} ({} discarded by actors): eval success {:.0}%, return {:.2}; {} updates, policy v{}, max lag {}; {:.0} s",
-                    st.episodes_discarded,
-                    100.0 * report.success_rate,
-                    report.mean_return,
-                    updates,
-                    st.policy_version,
-                    st.max_lag,
-                    out.elapsed()
-                ));
+                evaluator.submit(kept_index, updates, agent.policy());
             }
         }
+        for done in evaluator.finished() {
+            log_eval(&shared, &mut out, budget, done?, log)?;
+        }
+    }
+    for done in evaluator.finish() {
+        log_eval(&shared, &mut out, budget, done?, log)?;
     }
     // Episodes whose updates finished with the last one.
     if let Some(ep) = line_episode.take() {
@@ -656,6 +675,86 @@ pub fn run(cfg: &Config, run_dir: &Path, log: &mut dyn FnMut(&str)) -> Result<Re
     ));
     service.stop();
     Ok(report)
+}
+
+/// A finished periodic evaluation: episodes kept and updates when its policy was taken.
+type Evaluated = Result<(u64, u64, EvalReport), TrainError>;
+
+/// Runs the periodic §7 evaluations on a thread of their own, on a copy of the policy, so the
+/// updates go on meanwhile (the single-process trainer, the paper's loop, evaluates in line;
+/// the policy evaluated and the protocol are the same). Evaluations finish in the order they
+/// were asked for.
+struct Evaluator {
+    to: Option<std::sync::mpsc::Sender<(u64, u64, MlpPolicy)>>,
+    from: std::sync::mpsc::Receiver<Evaluated>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Evaluator {
+    fn spawn(cfg: &Config, shared: &Arc<Shared>) -> Result<Evaluator, TrainError> {
+        let (to, jobs) = std::sync::mpsc::channel::<(u64, u64, MlpPolicy)>();
+        let (done, from) = std::sync::mpsc::channel();
+        let (task, episodes, seed, shared) = (cfg.task, cfg.eval.episodes, cfg.seed, Arc::clone(shared));
+        let thread = std::thread::Builder::new()
+            .name("evaluator".into())
+            .spawn(move || {
+                let mut env = match AnyEnv::new(task) {
+                    Ok(env) => env,
+                    Err(e) => {
+                        let _ = done.send(Err(e.into()));
+                        return;
+                    }
+                };
+                for (kept, updates, mut policy) in jobs {
+                    let report = evaluate(&mut env, &mut policy, episodes, seed);
+                    shared.lock().last_eval = Some((report.success_rate, kept));
+                    if done.send(Ok((kept, updates, report))).is_err() {
+                        return;
+                    }
+                }
+            })
+            .map_err(TrainError::Thread)?;
+        Ok(Evaluator { to: Some(to), from, thread: Some(thread) })
+    }
+
+    /// Queues an evaluation of `policy`, taken after `updates` updates with `kept` episodes kept.
+    fn submit(&self, kept: u64, updates: u64, policy: MlpPolicy) {
+        if let Some(to) = &self.to {
+            // A send fails only if the thread has ended, and then it has sent its error.
+            let _ = to.send((kept, updates, policy));
+        }
+    }
+
+    /// The evaluations finished since the last call.
+    fn finished(&self) -> Vec<Evaluated> {
+        self.from.try_iter().collect()
+    }
+
+    /// Waits for the queued evaluations and returns them.
+    fn finish(mut self) -> Vec<Evaluated> {
+        self.to = None;
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+        self.from.try_iter().collect()
+    }
+}
+
+/// Writes a periodic evaluation to the run directory and the log.
+fn log_eval(shared: &Shared, out: &mut RunDir, budget: u64, (kept, updates, report): (u64, u64, EvalReport), log: &mut dyn FnMut(&str)) -> Result<(), TrainError> {
+    out.eval(kept as usize, updates, &report)?;
+    let st = shared.status();
+    log(&format!(
+        "episode {kept}/{budget} ({} discarded by actors): eval success {:.0}%, return {:.2}; {} updates, policy v{}, max lag {}; {:.0} s",
+        st.episodes_discarded,
+        100.0 * report.success_rate,
+        report.mean_return,
+        updates,
+        st.policy_version,
+        st.max_lag,
+        out.elapsed()
+    ));
+    Ok(())
 }
 
 /// A serving learner without its trainer: the shared state, the gRPC server (with health and
@@ -738,6 +837,8 @@ impl Shared {
                 pending: VecDeque::new(),
                 rate: VecDeque::new(),
                 done: false,
+                waiting: VecDeque::new(),
+                next_ticket: 0,
             }),
             changed: Condvar::new(),
             weights,
@@ -929,4 +1030,76 @@ impl Server {
 /// The default run directory of a config.
 pub fn default_run_dir(cfg: &Config) -> PathBuf {
     PathBuf::from(format!("runs/{}-seed{}", cfg.task, cfg.seed))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rollout(actor_id: u32, episode: u64) -> Incoming {
+        let (t, o, a) = (50, 10, 2);
+        Incoming {
+            actor_id,
+            episode,
+            episode_seed: episode,
+            policy_version: 0,
+            kept: true,
+            dtw: -1.0,
+            episode_return: 0.0,
+            steps: t,
+            obs: vec![0.0; t * o],
+            act: vec![0.0; t * a],
+            rew: vec![0.0; t],
+            next_obs: vec![0.0; t * o],
+            discarded_since_last: 0,
+        }
+    }
+
+    fn wait_until(shared: &Shared, what: impl Fn(&State) -> bool) {
+        let t0 = Instant::now();
+        while !what(&shared.lock()) {
+            assert!(t0.elapsed() < Duration::from_secs(10), "timed out");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    /// Rollouts held back by `max_ahead_steps` are stored in the order they arrived, whichever
+    /// thread wakes first, so no actor can be starved by another.
+    #[test]
+    fn held_rollouts_are_stored_in_arrival_order() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/configs/reacher.toml");
+        let cfg = Config::load(&path, &["service.max_ahead_steps=50".to_owned()]).expect("config");
+        let shared = Arc::new(Shared::new(&cfg, 10, 2, Instant::now()));
+        *shared.register.lock().unwrap() = Some(pb::RegisterReply::default());
+        for id in [0, 1] {
+            shared.register(id, "grpc").expect("register");
+        }
+        shared.ingest(rollout(0, 0)).expect("the first rollout is stored at once");
+        // 50 steps ahead of the updates: each of these waits. Actor 0 sends two before actor 1's.
+        let arrivals = [(0, 1), (0, 2), (1, 0), (0, 3)];
+        let mut handles = Vec::new();
+        for (n, &(id, ep)) in arrivals.iter().enumerate() {
+            let s = Arc::clone(&shared);
+            handles.push(std::thread::spawn(move || s.ingest(rollout(id, ep))));
+            wait_until(&shared, |st| st.waiting.len() == n + 1);
+        }
+        let mut stored = Vec::new();
+        for k in 2..=arrivals.len() as u64 + 1 {
+            // The trainer catches up; exactly one held rollout fits.
+            {
+                let mut st = shared.lock();
+                st.updates = st.steps_kept;
+            }
+            shared.changed.notify_all();
+            wait_until(&shared, |st| st.episodes_kept == k);
+            let st = shared.lock();
+            let last = st.pending.back().expect("a line");
+            stored.push((last.actor, last.episode));
+        }
+        for h in handles {
+            h.join().expect("thread").expect("stored");
+        }
+        assert_eq!(stored, arrivals);
+        assert!(shared.lock().waiting.is_empty());
+    }
 }

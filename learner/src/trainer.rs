@@ -111,6 +111,8 @@ pub enum TrainError {
     Env(#[from] awet_common::tasks::EnvError),
     #[error("cannot serve on {0}: {1}")]
     Listen(String, String),
+    #[error("cannot start a thread: {0}")]
+    Thread(std::io::Error),
     #[error("demo file has {have} episodes, demos.count asks for {want}")]
     TooFewDemos { have: usize, want: usize },
 }
