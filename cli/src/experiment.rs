@@ -164,10 +164,10 @@ fn machine() -> String {
 }
 
 /// Runs one learner into `run_dir`; its log goes to `run_dir/learner.log`.
-fn execute(run: &Run, hash: &str, run_dir: &Path) -> anyhow::Result<Record> {
+fn execute(run: &Run, hash: &str, run_dir: &Path, update_threads: usize) -> anyhow::Result<Record> {
     std::fs::create_dir_all(run_dir).with_context(|| format!("run directory {}", run_dir.display()))?;
     let log = std::fs::File::create(run_dir.join("learner.log")).context("learner.log")?;
-    let status = learner_cmd(run).arg("--run-dir").arg(run_dir).stdout(Stdio::null()).stderr(log).status().context("starting the learner")?;
+    let status = learner_cmd(run).arg("--run-dir").arg(run_dir).arg("--update-threads").arg(update_threads.to_string()).stdout(Stdio::null()).stderr(log).status().context("starting the learner")?;
     if !status.success() {
         return Err(anyhow!("the learner failed ({status}); see {}", run_dir.join("learner.log").display()));
     }
@@ -227,6 +227,10 @@ pub fn run(a: ExperimentArgs) -> Result<(), Failure> {
         return Ok(());
     }
     let total = todo.len();
+    // The cores shared out among the runs at once: a second update thread only where a run
+    // has a core of its own to spare.
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let update_threads = (cores / a.jobs.min(total.max(1))).clamp(1, 2);
     let queue = Mutex::new(todo);
     let failures = Mutex::new(Vec::new());
     let finished_count = Mutex::new(0usize);
@@ -237,7 +241,7 @@ pub fn run(a: ExperimentArgs) -> Result<(), Failure> {
                     let Some((run, hash)) = queue.lock().unwrap_or_else(|p| p.into_inner()).pop_front() else { return };
                     let run_dir = a.runs_dir.join(&hash);
                     println!("start {hash} {}", run.name);
-                    let result = execute(&run, &hash, &run_dir).and_then(|rec| append(&a.ledger, &rec).map(|()| rec));
+                    let result = execute(&run, &hash, &run_dir, update_threads).and_then(|rec| append(&a.ledger, &rec).map(|()| rec));
                     let mut n = finished_count.lock().unwrap_or_else(|p| p.into_inner());
                     *n += 1;
                     match result {

@@ -1,8 +1,8 @@
 //! Time per update of AWET-TD3 (both presets) and plain TD3 at batch 100 with Reacher-sized
 //! networks (obs 10, act 2, hidden [400, 300]), on random data. Run: `cargo bench -p awet-learner
 //! --bench update` (or `deploy/bench-update.sh`, which adds Stable-Baselines3 in the same run).
-//! Prints one JSON line per variant with milliseconds per update and the matrix-multiply FLOPs
-//! each update needs.
+//! Prints one JSON line per variant and thread count (1, then 2: the twin critics side by side)
+//! with milliseconds per update and the matrix-multiply FLOPs each update needs.
 
 use std::time::Instant;
 
@@ -45,11 +45,13 @@ fn main() {
     let base = Config::load(&root.join("deploy/configs/reacher.toml"), &[]).unwrap_or_else(|e| panic!("{e}"));
     let updates: usize = std::env::var("UPDATES").ok().and_then(|v| v.parse().ok()).unwrap_or(300);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
-    for (name, awet, preset) in [("td3", false, Preset::Paper), ("awet_td3_paper", true, Preset::Paper), ("awet_td3_reference", true, Preset::Reference)] {
+    let variants = [("td3", false, Preset::Paper), ("awet_td3_paper", true, Preset::Paper), ("awet_td3_reference", true, Preset::Reference)];
+    for ((name, awet, preset), threads) in variants.into_iter().flat_map(|v| [(v, 1), (v, 2)]) {
         let mut cfg = base.clone();
         cfg.awet.enabled = awet;
         cfg.preset = preset;
         let mut agent = Agent::new(&cfg, OBS, ACT);
+        agent.set_threads(threads);
         let sizes = agent.batch_sizes();
         let (a, e) = (batch(&mut rng, sizes.agent), batch(&mut rng, sizes.expert.max(1)));
         for _ in 0..20 {
@@ -62,7 +64,7 @@ fn main() {
         let ms = t.elapsed().as_secs_f64() * 1e3 / updates as f64;
         let f = flops(&cfg, sizes.agent, if awet { sizes.expert } else { 0 });
         println!(
-            "{{\"variant\": \"{name}\", \"ms_per_update\": {ms:.3}, \"batch_agent\": {}, \"batch_expert\": {}, \"mflop_per_update\": {:.1}, \"gflops\": {:.2}}}",
+            "{{\"variant\": \"{name}\", \"threads\": {threads}, \"ms_per_update\": {ms:.3}, \"batch_agent\": {}, \"batch_expert\": {}, \"mflop_per_update\": {:.1}, \"gflops\": {:.2}}}",
             sizes.agent,
             if awet { sizes.expert } else { 0 },
             f / 1e6,

@@ -81,6 +81,8 @@ pub struct Agent {
     joined: Batch,
     /// The networks' fixed input scaling (`network.obs_norm`); `None`: raw observations.
     obs_norm: Option<InputScale>,
+    /// Threads an update uses (see [`set_update_threads`]).
+    threads: usize,
 }
 
 /// `(s − mean) / scale` per observation dimension, applied to every network input.
@@ -161,6 +163,83 @@ struct PolicyActions {
     log_prob: Option<Tensor<2>>,
 }
 
+/// One critic's inputs for an update: B_A's states, actions and TD target, and with AWET B_E's
+/// states, actions and Monte-Carlo returns.
+struct CriticInputs {
+    s_a: Tensor<2>,
+    a_a: Tensor<2>,
+    y: Tensor<2>,
+    expert: Option<(Tensor<2>, Tensor<2>, Tensor<2>)>,
+}
+
+/// One critic's forward passes: its TD loss on B_A, its Monte-Carlo loss on B_E (with AWET)
+/// and the mean Q of each batch (NaN without B_E).
+#[derive(Clone)]
+struct CriticPass {
+    l_ba: Tensor<1>,
+    l_be: Option<Tensor<1>>,
+    q_mean_a: f64,
+    q_mean_e: f64,
+}
+
+fn critic_pass(critic: &Critic, x: &CriticInputs) -> CriticPass {
+    let q_a = critic.forward(x.s_a.clone(), x.a_a.clone());
+    let q_mean_a = scalar(q_a.clone().mean());
+    let l_ba = (q_a - x.y.clone()).square().mean();
+    let (l_be, q_mean_e) = match &x.expert {
+        Some((s_e, a_e, q_e)) => {
+            let q = critic.forward(s_e.clone(), a_e.clone());
+            let q_mean_e = scalar(q.clone().mean());
+            (Some((q - q_e.clone()).square().mean()), q_mean_e)
+        }
+        None => (None, f64::NAN),
+    };
+    CriticPass { l_ba, l_be, q_mean_a, q_mean_e }
+}
+
+/// The critics' losses of one update: one per critic (each depends on its own critic only),
+/// or the reference preset's single loss over both.
+enum CriticLosses {
+    Each(Tensor<1>, Tensor<1>),
+    Joint(Tensor<1>),
+}
+
+/// Backward of `loss` and one Adam step of `critic`.
+fn critic_step(critic: &mut Critic, opt: &mut ModuleOptimizer, loss: Tensor<1>, lr: f64) {
+    let mut grads = loss.backward();
+    let g = GradientsParams::from_module(&mut grads, &*critic);
+    *critic = opt.step(lr, critic.clone(), g);
+}
+
+/// Runs `side` on a second thread of `scope` and `main` on this one, and returns both results
+/// (a panic on the second thread goes on here). The second thread flushes subnormals as the
+/// update's own thread does ([`FlushDenormals`]), so both compute alike.
+fn side_by_side<'s, A, B: Send + 's>(scope: &'s std::thread::Scope<'s, '_>, side: impl FnOnce() -> B + Send + 's, main: impl FnOnce() -> A) -> (A, B) {
+    let h = scope.spawn(move || {
+        let _ftz = FlushDenormals::new();
+        side()
+    });
+    let a = main();
+    (a, h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
+}
+
+/// Threads an update may use (1 or 2): the twin critics' forward and backward passes run side
+/// by side on two. Results do not depend on it: each critic's arithmetic is the same.
+static UPDATE_THREADS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+
+/// Sets the threads each agent built from now on uses for its updates (clamped to 1..=2);
+/// until set, 2 where the machine has at least 2 cores.
+pub fn set_update_threads(n: usize) {
+    UPDATE_THREADS.store(n.clamp(1, 2), std::sync::atomic::Ordering::Relaxed);
+}
+
+fn update_threads() -> usize {
+    match UPDATE_THREADS.load(std::sync::atomic::Ordering::Relaxed) {
+        0 => std::thread::available_parallelism().map_or(1, |n| n.get().min(2)),
+        n => n,
+    }
+}
+
 impl std::fmt::Debug for Agent {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Agent").field("updates", &self.updates).finish_non_exhaustive()
@@ -213,7 +292,13 @@ impl Agent {
             alpha_opt: ScalarAdam::default(),
             joined: Batch::default(),
             obs_norm: None,
+            threads: update_threads(),
         }
+    }
+
+    /// Uses `n` threads (1 or 2) for this agent's updates.
+    pub fn set_threads(&mut self, n: usize) {
+        self.threads = n.clamp(1, 2);
     }
 
     /// Twin critics: TD3 and SAC; DDPG has one critic.
@@ -317,6 +402,27 @@ impl Agent {
     }
     fn actions(&self, b: &Batch, device: &Device) -> Tensor<2> {
         matrix(&b.act, b.len, self.act_dim, device)
+    }
+
+    /// Both target critics' Q(s, a), side by side on two threads if `parallel`.
+    fn target_qs(&self, s: Tensor<2>, a: Tensor<2>, parallel: bool) -> (Tensor<2>, Tensor<2>) {
+        let (c1, c2) = (&self.critic1_target, &self.critic2_target);
+        if !parallel {
+            return (c1.forward(s.clone(), a.clone()), c2.forward(s, a));
+        }
+        let (s2, a2) = (s.clone(), a.clone());
+        std::thread::scope(|sc| side_by_side(sc, move || c2.forward(s2, a2), || c1.forward(s, a)))
+    }
+
+    /// One critic's own copy of an update's inputs (`expert`: with AWET's B_E terms).
+    fn critic_inputs(&self, agent: &Batch, expert: Option<&Batch>, y: &Tensor<2>) -> CriticInputs {
+        let dev = &self.device;
+        CriticInputs {
+            s_a: self.states(agent, false, dev),
+            a_a: self.actions(agent, dev),
+            y: y.clone(),
+            expert: expert.map(|e| (self.states(e, false, dev), self.actions(e, dev), matrix(&e.q_e, e.len, 1, dev))),
+        }
     }
 
     /// Critic pre-training (eq. 2) on D_E for `steps` steps; then the targets copy the critics.
@@ -449,6 +555,10 @@ impl Agent {
         let (dev, plain) = (self.device.clone(), self.plain.clone());
         let n_a = agent.len;
         let twin = self.twin();
+        // Two threads where each critic's loss is its own: TD3 and SAC, plain or with eq. 11.
+        // The reference preset's one loss over both critics trains them in one backward pass;
+        // side by side target passes alone cost it more than they save (measured).
+        let parallel = twin && self.threads > 1 && !(aw.enabled && self.cfg.preset == Preset::Reference);
 
         // The target on B_A, on the plain device: no graph.
         let s2 = self.states(agent, true, &plain);
@@ -457,7 +567,8 @@ impl Agent {
             Algo::Td3 => {
                 let noise = self.normal(n_a, on.target_noise, &plain);
                 let a2 = awet::target_action(self.actor_target.forward(s2.clone()), noise, on.target_noise_clip);
-                awet::td3_target(r, done, self.critic1_target.forward(s2.clone(), a2.clone()), self.critic2_target.forward(s2, a2), on.gamma)
+                let (q1, q2) = self.target_qs(s2, a2, parallel);
+                awet::td3_target(r, done, q1, q2, on.gamma)
             }
             Algo::Ddpg => {
                 let a2 = self.actor_target.forward(s2.clone());
@@ -468,74 +579,98 @@ impl Agent {
                 let eps = self.normal(n_a, 1.0, &plain);
                 let head = self.actor.mlp.plain_copy(&plain).forward(s2.clone());
                 let p = awet::tanh_gaussian(head, eps, self.act_dim);
-                let (q1, q2) = (self.critic1_target.forward(s2.clone(), p.action.clone()), self.critic2_target.forward(s2, p.action));
+                let (q1, q2) = self.target_qs(s2, p.action, parallel);
                 awet::sac_target(r, done, q1, q2, p.log_prob, self.alpha(), on.gamma)
             }
         };
 
-        // DDPG's one critic stands in both places; its loss is counted once below.
-        let (s_a, a_a) = (self.states(agent, false, &dev), self.actions(agent, &dev));
-        let q1_a = self.critic1.forward(s_a.clone(), a_a.clone());
-        let q2_a = if twin { self.critic2.forward(s_a.clone(), a_a) } else { q1_a.clone() };
-        let l_ba = [(q1_a.clone() - y.clone()).square().mean(), (q2_a.clone() - y).square().mean()];
-        let q_means_a = [scalar(q1_a.mean()), scalar(q2_a.mean())];
-
-        let mut m = UpdateMetrics::default();
-        let (loss1, loss2, total) = if !aw.enabled {
-            m.q_agent = q_means_a[0].min(q_means_a[1]);
-            let [l1, l2] = l_ba;
-            let total = if twin { l1.clone() + l2.clone() } else { l1.clone() };
-            (l1, l2, total)
-        } else {
-            let n_e = expert.len;
-            let (s_e, a_e) = (self.states(expert, false, &dev), self.actions(expert, &dev));
-            let q_e = matrix(&expert.q_e, n_e, 1, &dev);
-            let q1_e = self.critic1.forward(s_e.clone(), a_e.clone());
-            let q2_e = if twin { self.critic2.forward(s_e, a_e) } else { q1_e.clone() };
-            let q_means_e = [scalar(q1_e.clone().mean()), scalar(q2_e.clone().mean())];
-            let l_be = [(q1_e - q_e.clone()).square().mean(), (q2_e - q_e).square().mean()];
-            // A_A from the critic whose mean Q on B_A is the lowest.
-            let k = if q_means_a[0] <= q_means_a[1] { 0 } else { 1 };
-            (m.q_agent, m.q_expert) = (q_means_a[k], q_means_e[k]);
-            let adv: Option<AgentAdvantage> = match aw.advantage {
-                Advantage::Eq7 => Some(awet::agent_advantage(m.q_agent, m.q_expert)),
-                Advantage::LossRatio => Some(awet::agent_advantage_loss_ratio(scalar(l_ba[k].clone()), scalar(l_be[k].clone()))),
-                Advantage::Softmax => Some(awet::agent_advantage_softmax(m.q_agent, m.q_expert)),
-                Advantage::None => None,
-            };
-            if let Some(a) = adv {
-                (m.a_a, m.a_a_out_of_range) = (a.value, a.out_of_range);
+        // Each critic's forward passes, side by side if `parallel`. Every critic gets its own
+        // input tensors, so the two autodiff graphs share no node and neither waits on the
+        // other's lock.
+        let expert_rows = aw.enabled.then_some(expert);
+        let in1 = self.critic_inputs(agent, expert_rows, &y);
+        let in2 = twin.then(|| self.critic_inputs(agent, expert_rows, &y));
+        let s_a = in1.s_a.clone();
+        let (p1, p2) = match &in2 {
+            Some(in2) if parallel => {
+                let (critic1, critic2) = (&self.critic1, &self.critic2);
+                std::thread::scope(|sc| side_by_side(sc, || critic_pass(critic2, in2), || critic_pass(critic1, &in1)))
             }
-            let w = adv.map(|a| a.value);
-            let c_clip = aw.clip.then_some(aw.c_clip);
-            match self.cfg.preset {
-                Preset::Paper => {
-                    let [lba1, lba2] = l_ba;
-                    let [lbe1, lbe2] = l_be;
-                    let l1 = awet::critic_loss_paper(lba1, lbe1, w, c_clip);
-                    let l2 = awet::critic_loss_paper(lba2, lbe2, w, c_clip);
-                    let total = if twin { l1.clone() + l2.clone() } else { l1.clone() };
-                    (l1, l2, total)
-                }
-                Preset::Reference => {
-                    let [lba1, lba2] = l_ba;
-                    let [lbe1, lbe2] = l_be;
-                    // Summed over the critics: two for TD3, one for DDPG.
-                    let (l_a, l_e) = if twin { (lba1 + lba2, lbe1 + lbe2) } else { (lba1, lbe1) };
-                    let l = awet::critic_loss_reference(l_a, l_e, w, aw.c_e, c_clip);
-                    (l.clone(), l.clone(), l)
-                }
+            Some(in2) => (critic_pass(&self.critic1, &in1), critic_pass(&self.critic2, in2)),
+            // DDPG's one critic stands in both places; its loss is counted once below.
+            None => {
+                let p1 = critic_pass(&self.critic1, &in1);
+                (p1.clone(), p1)
             }
         };
-        m.critic_loss = [scalar(loss1), scalar(loss2)];
-        let mut grads = total.backward();
-        let g1 = GradientsParams::from_module(&mut grads, &self.critic1);
+        let q_means_a = [p1.q_mean_a, p2.q_mean_a];
+
+        let mut m = UpdateMetrics::default();
+        // The critics' losses: one per critic, or the reference preset's one loss over both.
+        let losses = match (&p1.l_be, &p2.l_be) {
+            (Some(lbe1), Some(lbe2)) => {
+                let (l_ba, l_be) = ([p1.l_ba.clone(), p2.l_ba.clone()], [lbe1.clone(), lbe2.clone()]);
+                let q_means_e = [p1.q_mean_e, p2.q_mean_e];
+                // A_A from the critic whose mean Q on B_A is the lowest.
+                let k = if q_means_a[0] <= q_means_a[1] { 0 } else { 1 };
+                (m.q_agent, m.q_expert) = (q_means_a[k], q_means_e[k]);
+                let adv: Option<AgentAdvantage> = match aw.advantage {
+                    Advantage::Eq7 => Some(awet::agent_advantage(m.q_agent, m.q_expert)),
+                    Advantage::LossRatio => Some(awet::agent_advantage_loss_ratio(scalar(l_ba[k].clone()), scalar(l_be[k].clone()))),
+                    Advantage::Softmax => Some(awet::agent_advantage_softmax(m.q_agent, m.q_expert)),
+                    Advantage::None => None,
+                };
+                if let Some(a) = adv {
+                    (m.a_a, m.a_a_out_of_range) = (a.value, a.out_of_range);
+                }
+                let w = adv.map(|a| a.value);
+                let c_clip = aw.clip.then_some(aw.c_clip);
+                let [lba1, lba2] = l_ba;
+                let [lbe1, lbe2] = l_be;
+                match self.cfg.preset {
+                    Preset::Paper => CriticLosses::Each(awet::critic_loss_paper(lba1, lbe1, w, c_clip), awet::critic_loss_paper(lba2, lbe2, w, c_clip)),
+                    Preset::Reference => {
+                        // Summed over the critics: two for TD3, one for DDPG.
+                        let (l_a, l_e) = if twin { (lba1 + lba2, lbe1 + lbe2) } else { (lba1, lbe1) };
+                        CriticLosses::Joint(awet::critic_loss_reference(l_a, l_e, w, aw.c_e, c_clip))
+                    }
+                }
+            }
+            _ => {
+                m.q_agent = q_means_a[0].min(q_means_a[1]);
+                CriticLosses::Each(p1.l_ba, p2.l_ba)
+            }
+        };
         let lr = self.cfg.network.lr;
-        self.critic1 = self.critic1_opt.step(lr, self.critic1.clone(), g1);
-        if twin {
-            let g2 = GradientsParams::from_module(&mut grads, &self.critic2);
-            self.critic2 = self.critic2_opt.step(lr, self.critic2.clone(), g2);
-        }
+        let (critic1, opt1, critic2, opt2) = (&mut self.critic1, &mut self.critic1_opt, &mut self.critic2, &mut self.critic2_opt);
+        m.critic_loss = match losses {
+            CriticLosses::Each(l1, l2) if twin => {
+                let losses = [scalar(l1.clone()), scalar(l2.clone())];
+                if parallel {
+                    std::thread::scope(|sc| side_by_side(sc, || critic_step(critic2, opt2, l2, lr), || critic_step(critic1, opt1, l1, lr)));
+                } else {
+                    critic_step(critic1, opt1, l1, lr);
+                    critic_step(critic2, opt2, l2, lr);
+                }
+                losses
+            }
+            CriticLosses::Each(l, _) => {
+                let v = scalar(l.clone());
+                critic_step(critic1, opt1, l, lr);
+                [v, v]
+            }
+            CriticLosses::Joint(l) => {
+                let v = scalar(l.clone());
+                let mut grads = l.backward();
+                let g1 = GradientsParams::from_module(&mut grads, &*critic1);
+                *critic1 = opt1.step(lr, critic1.clone(), g1);
+                if twin {
+                    let g2 = GradientsParams::from_module(&mut grads, &*critic2);
+                    *critic2 = opt2.step(lr, critic2.clone(), g2);
+                }
+                [v, v]
+            }
+        };
         self.updates += 1;
 
         let delay = if self.cfg.algo == Algo::Td3 { on.policy_delay as u64 } else { 1 };
@@ -691,6 +826,39 @@ mod tests {
 
     /// SAC: twin critics, the actor every update, a Gaussian head of twice the action size
     /// whose exported policy is Gaussian, and a temperature that moves from its initial 1.0.
+    /// The twin critics trained on two threads give the numbers of one thread, bit for bit:
+    /// every update's metrics and the policy after them, for each base and preset.
+    #[test]
+    fn two_update_threads_give_the_numbers_of_one() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/configs/reacher.toml");
+        let settings: [&[&str]; 5] = [
+            &["awet.enabled=false"],
+            &["preset=\"paper\""],
+            &["preset=\"reference\""],
+            &["algo=\"sac\""],
+            &["algo=\"ddpg\""],
+        ];
+        for setting in settings {
+            let run = |threads: usize| {
+                let o: Vec<String> = setting.iter().map(|s| s.to_string()).chain(["network.hidden=[16, 16]".to_owned()]).collect();
+                let mut a = Agent::new(&Config::load(&path, &o).unwrap_or_else(|e| panic!("{e}")), 10, 2);
+                a.set_threads(threads);
+                let mut rng = ChaCha8Rng::seed_from_u64(3);
+                let sizes = a.batch_sizes();
+                let metrics: Vec<String> = (0..6)
+                    .map(|_| {
+                        let (b_a, b_e) = (batch(&mut rng, sizes.agent), batch(&mut rng, sizes.expert));
+                        format!("{:?}", a.update(&b_a, &b_e))
+                    })
+                    .collect();
+                (metrics, a.policy().layers.iter().map(|l| (l.weight.clone(), l.bias.clone())).collect::<Vec<_>>())
+            };
+            let (one, two) = (run(1), run(2));
+            assert_ne!(one.0[0], one.0[5], "{setting:?}: the updates train");
+            assert_eq!(one, two, "{setting:?}");
+        }
+    }
+
     #[test]
     fn sac_updates_actor_every_step_and_tunes_alpha() {
         let (actor, critic2_moved, loss) = run("sac");

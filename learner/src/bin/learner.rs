@@ -1,4 +1,5 @@
-//! `learner --config FILE [--run-dir DIR] [--listen ADDR] [--set key=value]... [--print-config]`: the
+//! `learner --config FILE [--run-dir DIR] [--listen ADDR] [--set key=value]... [--update-threads N]
+//! [--print-config]`: the
 //! single-process trainer (config `[actors] local = 1`) or the distributed service that actor
 //! processes join (`local = 0`). Thin: parse, load and validate the config, run, map the error
 //! to an exit code (64 for bad usage or config).
@@ -27,6 +28,10 @@ struct Cli {
     /// The service's listen address (overrides service.listen).
     #[arg(long)]
     listen: Option<String>,
+    /// Threads per update, 1 or 2 (default: 2 where the machine has 2 cores or more): the twin
+    /// critics train side by side on two. The results are the same either way.
+    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=2))]
+    update_threads: Option<u8>,
     /// Print the config as resolved (file, overrides, defaults) and exit, without running.
     #[arg(long)]
     print_config: bool,
@@ -52,6 +57,9 @@ fn main() -> ExitCode {
         print!("{}", toml::to_string_pretty(&cfg).unwrap_or_default());
         return ExitCode::SUCCESS;
     }
+    if let Some(n) = cli.update_threads {
+        awet_learner::agent::set_update_threads(n.into());
+    }
     let run_dir = cli.run_dir.unwrap_or_else(|| service::default_run_dir(&cfg));
     let mut log = |line: &str| eprintln!("learner: {line}");
     let result = if cfg.actors.local == 1 { trainer::run(&cfg, &run_dir, &mut log) } else { service::run(&cfg, &run_dir, &mut log) };
@@ -71,5 +79,17 @@ mod tests {
     fn cli_definition_is_valid() {
         use clap::CommandFactory;
         super::Cli::command().debug_assert();
+    }
+
+    /// `--update-threads` takes 1 or 2 and names itself otherwise.
+    #[test]
+    fn update_threads_is_one_or_two() {
+        use clap::Parser;
+        let parse = |n: &str| super::Cli::try_parse_from(["learner", "--config", "c.toml", "--update-threads", n]);
+        assert_eq!(parse("2").map(|c| c.update_threads).ok(), Some(Some(2)));
+        for bad in ["0", "3", "two"] {
+            let e = parse(bad).expect_err(bad).to_string();
+            assert!(e.contains("--update-threads"), "{e}");
+        }
     }
 }
