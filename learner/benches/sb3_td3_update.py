@@ -2,7 +2,7 @@
 Reacher-sized spaces (10 observations, 2 actions in [-1, 1]) on a random stand-in env (only the
 update is timed, so no simulator is needed), net_arch [400, 300] for actor and critics, batch
 100, policy delay 2, PyTorch on the CPU with the thread count given (default 2). Prints one JSON
-line."""
+line: the median and least milliseconds per update over blocks of 20 updates, as our bench."""
 import json
 import sys
 import time
@@ -32,8 +32,12 @@ model = TD3("MlpPolicy", env, batch_size=100, learning_starts=0, policy_delay=2,
             policy_kwargs=dict(net_arch=[400, 300]), train_freq=(10_000, "step"), seed=0, verbose=0)
 model.learn(total_timesteps=1000)  # fills the replay buffer; train_freq keeps it from updating
 model.train(gradient_steps=20, batch_size=100)  # warm-up
-start = time.perf_counter()
-model.train(gradient_steps=updates, batch_size=100)
-ms = (time.perf_counter() - start) * 1e3 / updates
-print(json.dumps({"variant": "sb3_td3", "ms_per_update": round(ms, 3), "threads": threads,
-                  "torch": torch.__version__}))
+BLOCK = 20
+blocks = []
+for _ in range(max(1, -(-updates // BLOCK))):
+    start = time.perf_counter()
+    model.train(gradient_steps=BLOCK, batch_size=100)
+    blocks.append((time.perf_counter() - start) * 1e3 / BLOCK)
+blocks.sort()
+print(json.dumps({"variant": "sb3_td3", "threads": threads, "ms_per_update": round(blocks[len(blocks) // 2], 3),
+                  "min_ms": round(blocks[0], 3), "torch": torch.__version__}))

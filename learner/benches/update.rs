@@ -2,7 +2,8 @@
 //! networks (obs 10, act 2, hidden [400, 300]), on random data. Run: `cargo bench -p awet-learner
 //! --bench update` (or `deploy/bench-update.sh`, which adds Stable-Baselines3 in the same run).
 //! Prints one JSON line per variant and thread count (1, then 2: the twin critics side by side)
-//! with milliseconds per update and the matrix-multiply FLOPs each update needs.
+//! with the median and least milliseconds per update over blocks of 20 (the two thread counts
+//! take turns block by block) and the matrix-multiply FLOPs each update needs.
 
 use std::time::Instant;
 
@@ -40,35 +41,58 @@ fn flops(cfg: &Config, n_a: usize, n_e: usize) -> f64 {
     2.0 * (target + critics + actor_step / cfg.online.policy_delay as f64)
 }
 
+/// Blocks of updates timed per agent; the agents take turns block by block, so a slow spell of
+/// the machine falls on both thread counts alike.
+const BLOCK: usize = 20;
+
 fn main() {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let base = Config::load(&root.join("deploy/configs/reacher.toml"), &[]).unwrap_or_else(|e| panic!("{e}"));
     let updates: usize = std::env::var("UPDATES").ok().and_then(|v| v.parse().ok()).unwrap_or(300);
+    let blocks = updates.div_ceil(BLOCK).max(1);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
     let variants = [("td3", false, Preset::Paper), ("awet_td3_paper", true, Preset::Paper), ("awet_td3_reference", true, Preset::Reference)];
-    for ((name, awet, preset), threads) in variants.into_iter().flat_map(|v| [(v, 1), (v, 2)]) {
+    for (name, awet, preset) in variants {
         let mut cfg = base.clone();
         cfg.awet.enabled = awet;
         cfg.preset = preset;
-        let mut agent = Agent::new(&cfg, OBS, ACT);
-        agent.set_threads(threads);
-        let sizes = agent.batch_sizes();
+        let mut agents: Vec<Agent> = [1, 2]
+            .into_iter()
+            .map(|threads| {
+                let mut agent = Agent::new(&cfg, OBS, ACT);
+                agent.set_threads(threads);
+                agent
+            })
+            .collect();
+        let sizes = agents[0].batch_sizes();
         let (a, e) = (batch(&mut rng, sizes.agent), batch(&mut rng, sizes.expert.max(1)));
-        for _ in 0..20 {
-            agent.update(&a, &e);
+        for agent in &mut agents {
+            for _ in 0..BLOCK {
+                agent.update(&a, &e);
+            }
         }
-        let t = Instant::now();
-        for _ in 0..updates {
-            agent.update(&a, &e);
+        let mut ms: Vec<Vec<f64>> = vec![Vec::new(); agents.len()];
+        for _ in 0..blocks {
+            for (agent, ms) in agents.iter_mut().zip(&mut ms) {
+                let t = Instant::now();
+                for _ in 0..BLOCK {
+                    agent.update(&a, &e);
+                }
+                ms.push(t.elapsed().as_secs_f64() * 1e3 / BLOCK as f64);
+            }
         }
-        let ms = t.elapsed().as_secs_f64() * 1e3 / updates as f64;
         let f = flops(&cfg, sizes.agent, if awet { sizes.expert } else { 0 });
-        println!(
-            "{{\"variant\": \"{name}\", \"threads\": {threads}, \"ms_per_update\": {ms:.3}, \"batch_agent\": {}, \"batch_expert\": {}, \"mflop_per_update\": {:.1}, \"gflops\": {:.2}}}",
-            sizes.agent,
-            if awet { sizes.expert } else { 0 },
-            f / 1e6,
-            f / (ms * 1e-3) / 1e9
-        );
+        for (threads, ms) in [1, 2].into_iter().zip(&mut ms) {
+            ms.sort_by(f64::total_cmp);
+            let median = ms[ms.len() / 2];
+            println!(
+                "{{\"variant\": \"{name}\", \"threads\": {threads}, \"ms_per_update\": {median:.3}, \"min_ms\": {:.3}, \"batch_agent\": {}, \"batch_expert\": {}, \"mflop_per_update\": {:.1}, \"gflops\": {:.2}}}",
+                ms[0],
+                sizes.agent,
+                if awet { sizes.expert } else { 0 },
+                f / 1e6,
+                f / (median * 1e-3) / 1e9
+            );
+        }
     }
 }
