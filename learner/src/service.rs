@@ -595,6 +595,11 @@ pub fn run(cfg: &Config, run_dir: &Path, log: &mut dyn FnMut(&str)) -> Result<Re
     let mut sum = Summary::default();
     let mut line_episode: Option<IngestLine> = None;
     let evaluator = Evaluator::spawn(cfg, &shared)?;
+    if expert.is_some() {
+        // Where the offline stage leaves the policy: the learning curve's first point, as in
+        // the single-process trainer (on the evaluator's thread, while the actors start).
+        evaluator.submit(0, agent.updates(), agent.policy());
+    }
     loop {
         match shared.wait_for_work(broadcast.since > 0, log) {
             Work::Update => {}
@@ -740,8 +745,15 @@ impl Evaluator {
     }
 }
 
-/// Writes a periodic evaluation to the run directory and the log.
+/// Writes a periodic evaluation to the run directory and the log (episode 0: the one after the
+/// offline stage, which, as in the single-process trainer, does not count for
+/// `first_episode_at_95`).
 fn log_eval(shared: &Shared, out: &mut RunDir, budget: u64, (kept, updates, report): (u64, u64, EvalReport), log: &mut dyn FnMut(&str)) -> Result<(), TrainError> {
+    if kept == 0 {
+        out.eval_line(0, updates, &report)?;
+        log(&format!("after the offline stage: eval success {:.0}%, return {:.2}", 100.0 * report.success_rate, report.mean_return));
+        return Ok(());
+    }
     out.eval(kept as usize, updates, &report)?;
     let st = shared.status();
     log(&format!(

@@ -69,6 +69,13 @@ fn check_run(run_dir: &Path, budget: u64, summaries: &[Value]) -> Value {
     let lines = std::fs::read_to_string(run_dir.join("metrics.jsonl")).expect("metrics");
     assert_eq!(lines.lines().count() as u64, budget, "one metrics line per kept episode");
     assert!(run_dir.join("policy.npz").exists());
+    // The learning curve: after the offline stage (every run here has demonstrations), the
+    // periodic evaluations in order, the final one at the budget.
+    let evals = std::fs::read_to_string(run_dir.join("eval.jsonl")).expect("eval.jsonl");
+    let kept: Vec<u64> = evals.lines().map(|l| u(&serde_json::from_str(l).expect("an eval line"), "episodes_kept")).collect();
+    assert_eq!(kept.first(), Some(&0), "{evals}");
+    assert_eq!(kept.last(), Some(&budget), "{evals}");
+    assert!(kept.windows(2).all(|w| w[0] < w[1]), "{evals}");
     status
 }
 
