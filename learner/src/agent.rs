@@ -824,8 +824,6 @@ mod tests {
         assert_ne!(loss[0], loss[1]);
     }
 
-    /// SAC: twin critics, the actor every update, a Gaussian head of twice the action size
-    /// whose exported policy is Gaussian, and a temperature that moves from its initial 1.0.
     /// The twin critics trained on two threads give the numbers of one thread, bit for bit:
     /// every update's metrics and the policy after them, for each base and preset.
     #[test]
@@ -859,6 +857,8 @@ mod tests {
         }
     }
 
+    /// SAC: twin critics, the actor every update, a Gaussian head of twice the action size
+    /// whose exported policy is Gaussian, and a temperature that moves from its initial 1.0.
     #[test]
     fn sac_updates_actor_every_step_and_tunes_alpha() {
         let (actor, critic2_moved, loss) = run("sac");

@@ -1,8 +1,7 @@
 //! `learner --config FILE [--run-dir DIR] [--listen ADDR] [--set key=value]... [--update-threads N]
-//! [--print-config]`: the
-//! single-process trainer (config `[actors] local = 1`) or the distributed service that actor
-//! processes join (`local = 0`). Thin: parse, load and validate the config, run, map the error
-//! to an exit code (64 for bad usage or config).
+//! [--print-config]`: the single-process trainer (config `[actors] local = 1`) or the
+//! distributed service that actor processes join (`local = 0`). Thin: parse, load and validate
+//! the config, run, map the error to an exit code (64 for bad usage or config).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
