@@ -17,13 +17,14 @@
 
 use awet_common::mlp::MlpPolicy;
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams};
+use burn::optim::GradientsParams;
 use burn::optim::ModuleOptimizer;
 use burn::tensor::{Device, Tensor};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
+use crate::adam::FusedAdam;
 use crate::awet::{self, AgentAdvantage};
 use crate::buffer::{AgentBuffer, Batch, ExpertBuffer};
 use crate::config::{Advantage, Algo, Config, Preset, Rlfd};
@@ -208,7 +209,7 @@ enum CriticLosses {
 fn critic_step(critic: &mut Critic, opt: &mut ModuleOptimizer, loss: Tensor<1>, lr: f64) {
     let mut grads = loss.backward();
     let g = GradientsParams::from_module(&mut grads, &*critic);
-    *critic = opt.step(lr, critic.clone(), g);
+    *critic = opt.step(lr, critic.take(), g);
 }
 
 /// Runs `side` on a second thread of `scope` and `main` on this one, and returns both results
@@ -277,9 +278,9 @@ impl Agent {
             actor,
             critic1,
             critic2,
-            actor_opt: AdamConfig::new().init(),
-            critic1_opt: AdamConfig::new().init(),
-            critic2_opt: AdamConfig::new().init(),
+            actor_opt: FusedAdam::default().init(),
+            critic1_opt: FusedAdam::default().init(),
+            critic2_opt: FusedAdam::default().init(),
             cfg: cfg.clone(),
             device,
             plain,
@@ -449,10 +450,10 @@ impl Agent {
             };
             let mut grads = if twin { l1.clone() + l2.clone() } else { l1.clone() }.backward();
             let g1 = GradientsParams::from_module(&mut grads, &self.critic1);
-            self.critic1 = self.critic1_opt.step(lr, self.critic1.clone(), g1);
+            self.critic1 = self.critic1_opt.step(lr, self.critic1.take(), g1);
             if twin {
                 let g2 = GradientsParams::from_module(&mut grads, &self.critic2);
-                self.critic2 = self.critic2_opt.step(lr, self.critic2.clone(), g2);
+                self.critic2 = self.critic2_opt.step(lr, self.critic2.take(), g2);
             }
             if step + 1 == steps {
                 last = [scalar(l1), scalar(l2)];
@@ -490,7 +491,7 @@ impl Agent {
             };
             let mut grads = loss.backward();
             let g = GradientsParams::from_module(&mut grads, &self.actor);
-            self.actor = self.actor_opt.step(lr, self.actor.clone(), g);
+            self.actor = self.actor_opt.step(lr, self.actor.take(), g);
             if step + 1 == steps {
                 last = scalar(loss);
             }
@@ -663,10 +664,10 @@ impl Agent {
                 let v = scalar(l.clone());
                 let mut grads = l.backward();
                 let g1 = GradientsParams::from_module(&mut grads, &*critic1);
-                *critic1 = opt1.step(lr, critic1.clone(), g1);
+                *critic1 = opt1.step(lr, critic1.take(), g1);
                 if twin {
                     let g2 = GradientsParams::from_module(&mut grads, &*critic2);
-                    *critic2 = opt2.step(lr, critic2.clone(), g2);
+                    *critic2 = opt2.step(lr, critic2.take(), g2);
                 }
                 [v, v]
             }
@@ -730,7 +731,7 @@ impl Agent {
             let mut grads = loss.backward();
             self.thaw(live);
             let g = GradientsParams::from_module(&mut grads, &self.actor);
-            self.actor = self.actor_opt.step(lr, self.actor.clone(), g);
+            self.actor = self.actor_opt.step(lr, self.actor.take(), g);
             if let Some(lp) = log_prob.filter(|_| self.cfg.rlfd.method != Rlfd::Awac) {
                 let g = awet::temperature_gradient(scalar(lp), -(self.act_dim as f64));
                 self.log_alpha -= self.alpha_opt.step(lr, g);

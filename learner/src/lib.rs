@@ -2,6 +2,7 @@
 //!
 //! - [`config`]: the TOML config, overrides and validation.
 //! - [`nets`]: the policy and critic networks (burn).
+//! - [`adam`]: Adam as one pass over each parameter (burn's arithmetic, fused).
 //! - [`awet`]: AWET's equations, one function each, pure.
 //! - [`buffer`]: the expert buffer D_E (with Monte-Carlo returns) and the agent ring buffer D_A.
 //! - [`agent`]: the TD3-based agent: offline stage and online update.
@@ -11,6 +12,7 @@
 //! - [`service`]: the distributed learner: gRPC service, ingest, pacing, weight broadcast.
 //! - [`shm`]: its iceoryx2 shared-memory transport.
 
+pub mod adam;
 pub mod agent;
 pub mod awet;
 pub mod buffer;

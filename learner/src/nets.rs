@@ -38,6 +38,13 @@ impl Mlp {
         })
     }
 
+    /// Moves the layers out and leaves this network empty: an optimizer step that takes the
+    /// network by value then holds the only reference to each parameter and updates it in place
+    /// (a clone would share them, and every parameter would be copied).
+    pub fn take(&mut self) -> Mlp {
+        Mlp { layers: std::mem::take(&mut self.layers) }
+    }
+
     /// Sum of the squares of every weight and bias (the L2 term of eq. 2 and eq. 5).
     pub fn l2(&self) -> Tensor<1> {
         let mut terms = Vec::with_capacity(2 * self.layers.len());
@@ -109,6 +116,11 @@ impl Actor {
     pub fn forward(&self, s: Tensor<2>) -> Tensor<2> {
         self.mlp.forward(s).tanh()
     }
+
+    /// See [`Mlp::take`].
+    pub fn take(&mut self) -> Actor {
+        Actor { mlp: self.mlp.take() }
+    }
 }
 
 /// The critic Q_φ(s, a).
@@ -126,6 +138,11 @@ impl Critic {
     /// `s`: `[batch, obs]`, `a`: `[batch, act]` → `[batch, 1]`
     pub fn forward(&self, s: Tensor<2>, a: Tensor<2>) -> Tensor<2> {
         self.mlp.forward(Tensor::cat(vec![s, a], 1))
+    }
+
+    /// See [`Mlp::take`].
+    pub fn take(&mut self) -> Critic {
+        Critic { mlp: self.mlp.take() }
     }
 }
 
