@@ -3,7 +3,8 @@
 //! --bench update` (or `deploy/bench-update.sh`, which adds Stable-Baselines3 in the same run).
 //! Prints one JSON line per variant and thread count (1, then 2: the twin critics side by side)
 //! with the median and least milliseconds per update over blocks of 20 (the two thread counts
-//! take turns block by block) and the matrix-multiply FLOPs each update needs.
+//! take turns block by block) and the matrix-multiply FLOPs each update needs. `UPDATES=N` sets
+//! the updates timed per variant and thread count (300), `VARIANTS=td3,…` picks variants.
 
 use std::time::Instant;
 
@@ -52,7 +53,10 @@ fn main() {
     let blocks = updates.div_ceil(BLOCK).max(1);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
     let variants = [("td3", false, Preset::Paper), ("awet_td3_paper", true, Preset::Paper), ("awet_td3_reference", true, Preset::Reference)];
-    for (name, awet, preset) in variants {
+    // VARIANTS=td3,… runs only those (deploy/bench-update.sh's paired rounds).
+    let only = std::env::var("VARIANTS").ok();
+    let wanted = |name: &str| only.as_deref().is_none_or(|list| list.split(',').any(|v| v == name));
+    for (name, awet, preset) in variants.into_iter().filter(|v| wanted(v.0)) {
         let mut cfg = base.clone();
         cfg.awet.enabled = awet;
         cfg.preset = preset;
