@@ -194,13 +194,14 @@ fn execute(run: &Run, hash: &str, run_dir: &Path, update_threads: usize) -> anyh
     })
 }
 
-/// Appends one line and syncs it, so a finished run survives a crash right after.
+/// Appends one line and syncs it, so a finished run survives a crash right after. The line goes
+/// out in one `write` on an append-mode file, so plans run at once never interleave their lines.
 fn append(ledger: &Path, rec: &Record) -> anyhow::Result<()> {
     if let Some(dir) = ledger.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir)?;
     }
     let mut f = std::fs::OpenOptions::new().create(true).append(true).open(ledger).with_context(|| format!("ledger {}", ledger.display()))?;
-    writeln!(f, "{}", serde_json::to_string(rec)?)?;
+    f.write_all(format!("{}\n", serde_json::to_string(rec)?).as_bytes())?;
     f.sync_data()?;
     Ok(())
 }
