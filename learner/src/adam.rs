@@ -39,11 +39,6 @@ impl FusedAdam {
     }
 }
 
-/// The tensor's values as an owned `f32` buffer (no copy when `t` held the only reference).
-fn owned<const D: usize>(t: Tensor<D>) -> TensorData {
-    t.into_data()
-}
-
 fn slice(data: &mut TensorData) -> &mut [f32] {
     data.as_mut_slice::<f32>().expect("Adam steps f32 parameters")
 }
@@ -63,7 +58,7 @@ impl Optimizer for FusedAdam {
         let (b1, b2) = (self.beta_1, self.beta_2);
         let (f1, f2) = (1.0 - b1, 1.0 - b2);
         let (time, moments) = match state {
-            Some(s) => (s.momentum.time + 1, Some((owned(s.momentum.moment_1), owned(s.momentum.moment_2)))),
+            Some(s) => (s.momentum.time + 1, Some((s.momentum.moment_1.into_data(), s.momentum.moment_2.into_data()))),
             None => (1, None),
         };
         let t = time as i32;
@@ -72,14 +67,16 @@ impl Optimizer for FusedAdam {
         let eps = self.epsilon * bias_correction2_sqrt;
         let lr = lr as f32;
 
-        let mut theta = owned(tensor);
-        let mut g = owned(grad);
+        // `into_data` hands over the buffer without a copy when the tensor held the only reference.
+        let mut theta = tensor.into_data();
+        let g = grad.into_data();
         let (mut m, mut v) = match moments {
             Some(mv) => mv,
             None => (TensorData::zeros::<f32, _>(shape.clone()), TensorData::zeros::<f32, _>(shape.clone())),
         };
         {
-            let (p, g, m, v) = (slice(&mut theta), slice(&mut g), slice(&mut m), slice(&mut v));
+            let (p, m, v) = (slice(&mut theta), slice(&mut m), slice(&mut v));
+            let g = g.as_slice::<f32>().expect("Adam steps f32 gradients");
             let first = time == 1;
             for (((p, &g), m), v) in p.iter_mut().zip(g.iter()).zip(m.iter_mut()).zip(v.iter_mut()) {
                 let g2 = g * g;
