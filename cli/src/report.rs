@@ -88,22 +88,34 @@ impl Agent {
         l
     }
 
-    /// The paper's Table I cell (2000 episodes, 10 runs) for this agent, if it has a row.
+    /// The paper's number for this agent on `task` (2000 episodes, 10 runs), if one of its
+    /// tables has it: Table I for the baselines and AWET-TD3; for AWET's ablations and other
+    /// bases, Tables II–V (spec §8), named beside the number.
     pub fn paper(&self, task: &str) -> Option<&'static str> {
         let col = TASKS.iter().position(|t| *t == task)?;
-        if !self.ablations.is_empty() {
-            return None;
-        }
-        let row: [&str; 4] = match (self.awet, self.algo.as_str(), self.rlfd.as_str()) {
-            (true, "td3", _) => ["100% (−130.8)", "100% (−1.9)", "85±7% (−9.7)", "88±11% (−2.0)"],
-            (false, _, "ddpgfd") => ["92.4±11.4% (−145.1)", "92.5±3.3% (−2.8)", "47.8±13.4% (−14.0)", "5.5±40.2% (−9.9)"],
-            (false, _, "awac") => ["99.2±0.8% (−135.9)", "100% (−2.2)", "71.6±10.5% (−11.2)", "65.6±18.2% (−3.1)"],
-            (false, "ddpg", "none") => ["88.6±24% (−145.8)", "91.8±5.2% (−3.4)", "0% (−24.9)", "0% (−11.4)"],
-            (false, "td3", "none") => ["78.8±44% (−151.5)", "82.8±10.5% (−4.3)", "0.2% (−24.6)", "0% (−10.8)"],
-            (false, "sac", "none") => ["79.4±44% (−151.6)", "32.4±4.4% (−7.3)", "0% (−25.0)", "0% (−11.3)"],
+        let ablations: Vec<&str> = self.ablations.iter().map(String::as_str).collect();
+        let row: [Option<&'static str>; 4] = match (self.awet, self.algo.as_str(), self.rlfd.as_str(), ablations.as_slice()) {
+            (true, "td3", _, []) => [Some("100% (−130.8)"), Some("100% (−1.9)"), Some("85±7% (−9.7)"), Some("88±11% (−2.0)")],
+            (true, "td3", _, ["no_AA"]) => [Some("99.7% (Table IV)"), Some("96.9% (Table IV)"), Some("72.1% (Table IV), 70.8% (Table III)"), Some("61.2% (Table IV)")],
+            (true, "td3", _, ["no_ET"]) => [Some("100% (Table IV)"), Some("97.5% (Table IV)"), Some("64.2% (Table IV)"), Some("47.8% (Table IV)")],
+            (true, "td3", _, ["no_AA", "no_ET"]) => [Some("99.7% (Table IV)"), Some("99.0% (Table IV)"), Some("45.0% (Table IV)"), Some("48.0% (Table IV)")],
+            (true, "td3", _, ["A_A = loss_ratio"]) => [None, None, Some("64.9% (Table III)"), None],
+            (true, "td3", _, ["A_A = softmax"]) => [None, None, Some("55.4% (Table III)"), None],
+            (true, "td3", _, ["no C_clip"]) => [None, None, Some("70.2% (Table III)"), None],
+            (true, "td3", _, ["20 demos"]) => [None, None, Some("50.7% (Table II)"), None],
+            (true, "td3", _, ["40 demos"]) => [None, None, Some("64.3% (Table II)"), None],
+            (true, "td3", _, ["60 demos"]) => [None, None, Some("68.1% (Table II)"), None],
+            (true, "td3", _, ["80 demos"]) => [None, None, Some("69.6% (Table II)"), None],
+            (true, "ddpg", _, []) => [None, None, Some("82% (Table V)"), Some("84% (Table V)")],
+            (true, "sac", _, []) => [None, None, Some("80% (Table V)"), Some("80% (Table V)")],
+            (false, _, "ddpgfd", []) => [Some("92.4±11.4% (−145.1)"), Some("92.5±3.3% (−2.8)"), Some("47.8±13.4% (−14.0)"), Some("5.5±40.2% (−9.9)")],
+            (false, _, "awac", []) => [Some("99.2±0.8% (−135.9)"), Some("100% (−2.2)"), Some("71.6±10.5% (−11.2)"), Some("65.6±18.2% (−3.1)")],
+            (false, "ddpg", "none", []) => [Some("88.6±24% (−145.8)"), Some("91.8±5.2% (−3.4)"), Some("0% (−24.9)"), Some("0% (−11.4)")],
+            (false, "td3", "none", []) => [Some("78.8±44% (−151.5)"), Some("82.8±10.5% (−4.3)"), Some("0.2% (−24.6)"), Some("0% (−10.8)")],
+            (false, "sac", "none", []) => [Some("79.4±44% (−151.6)"), Some("32.4±4.4% (−7.3)"), Some("0% (−25.0)"), Some("0% (−11.3)")],
             _ => return None,
         };
-        Some(row[col])
+        row[col]
     }
 }
 
@@ -305,7 +317,7 @@ fn render(ledger: &Path, records: &[Record], plots: Option<(&Path, &str)>) -> an
         }
     );
     let _ = writeln!(md, "### Success by setting (Table I and the ablation tables)\n");
-    let _ = writeln!(md, "| task | setting | agent | episodes | seeds | success | return | paper, 2000 episodes |");
+    let _ = writeln!(md, "| task | setting | agent | episodes | seeds | success | return | paper, 2000 episodes (Table I unless named) |");
     let _ = writeln!(md, "|---|---|---|---|---|---|---|---|");
     for g in &gs {
         let success = spread(&g.success(), 1, "%");
@@ -483,7 +495,14 @@ mod tests {
     fn agents_from_configs() {
         let a = Agent::from_config("algo = \"td3\"\npreset = \"reference\"\n[awet]\nenabled = true\nadvantage = \"none\"\nearly_termination = false\nclip = true\n[demos]\ncount = 20\n").expect("agent");
         assert_eq!(a.label(), "AWET-TD3 (reference), no_AA, no_ET, 20 demos");
-        assert_eq!(a.paper("pusher"), None, "ablations have no Table I row");
+        assert_eq!(a.paper("pusher"), None, "the paper ran no_AA with no_ET, and 20 demos, but not the three together");
+        let no_aa_no_et = Agent::from_config("algo = \"td3\"\npreset = \"paper\"\n[awet]\nenabled = true\nadvantage = \"none\"\nearly_termination = false\n").expect("agent");
+        assert_eq!(no_aa_no_et.paper("fetch_reach"), Some("48.0% (Table IV)"));
+        assert_eq!(no_aa_no_et.paper("nope"), None);
+        let demos = Agent::from_config("algo = \"td3\"\npreset = \"paper\"\n[demos]\ncount = 40\n").expect("agent");
+        assert_eq!((demos.paper("pusher"), demos.paper("reacher")), (Some("64.3% (Table II)"), None));
+        let ddpg = Agent::from_config("algo = \"ddpg\"\npreset = \"paper\"\n").expect("agent");
+        assert_eq!((ddpg.label().as_str(), ddpg.paper("fetch_reach"), ddpg.paper("pendulum")), ("AWET-DDPG (paper)", Some("84% (Table V)"), None));
         let b = Agent::from_config("algo = \"sac\"\npreset = \"paper\"\n[awet]\nenabled = false\n").expect("agent");
         assert_eq!((b.label().as_str(), b.paper("reacher")), ("SAC", Some("32.4±4.4% (−7.3)")));
         let c = Agent::from_config("algo = \"ddpg\"\npreset = \"paper\"\n[awet]\nenabled = false\n[rlfd]\nmethod = \"ddpgfd\"\n").expect("agent");
