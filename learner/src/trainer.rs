@@ -90,6 +90,8 @@ struct EpisodeLine {
     kept: bool,
     failed: bool,
     episode_return: f64,
+    /// The half-episode check's `S` when the episode was discarded; when kept, the distance to
+    /// the first expert within `S_th` (the check stops there), an upper bound on `S`.
     dtw: Option<f64>,
     steps: usize,
     updates: u64,
