@@ -69,7 +69,8 @@ pub struct Record {
     pub task: String,
     pub preset: String,
     pub awet: bool,
-    /// Kept episodes (the budget).
+    /// Kept episodes: the budget, or fewer when ET discarded so many that the run used up its
+    /// attempts (20 × the budget); `awet report` takes the budget from the run's config.
     pub episodes: u64,
     pub success_rate: f64,
     pub mean_return: f64,
