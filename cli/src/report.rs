@@ -47,9 +47,15 @@ pub struct Agent {
 }
 
 impl Agent {
+    /// The agent of a `config.toml`'s text.
+    #[cfg(test)]
     pub fn from_config(text: &str) -> Option<Agent> {
-        let v: toml::Value = toml::from_str(text).ok()?;
-        let get = |path: &[&str]| path.iter().try_fold(&v, |x, p| x.get(p));
+        Agent::from_value(&toml::from_str(text).ok()?)
+    }
+
+    /// The agent of a parsed `config.toml`.
+    fn from_value(v: &toml::Value) -> Option<Agent> {
+        let get = |path: &[&str]| path.iter().try_fold(v, |x, p| x.get(p));
         let text = |path: &[&str]| get(path).and_then(|x| x.as_str()).map(str::to_owned);
         let awet = get(&["awet", "enabled"]).and_then(|x| x.as_bool()).unwrap_or(true);
         let mut ablations = Vec::new();
@@ -150,14 +156,14 @@ fn groups(records: &[Record]) -> Vec<Group<'_>> {
     let mut map: BTreeMap<(usize, String, u64, String), Group<'_>> = BTreeMap::new();
     for r in records {
         let setting = setting_of(&r.name).to_owned();
-        let config = std::fs::read_to_string(Path::new(&r.run_dir).join("config.toml")).ok();
+        let config: Option<toml::Value> = std::fs::read_to_string(Path::new(&r.run_dir).join("config.toml")).ok().and_then(|t| toml::from_str(&t).ok());
         // The budget is the config's: a run whose every later episode ET discarded stops at its
         // cap of attempts with fewer kept episodes, and still belongs to its setting.
-        let budget = config.as_deref().and_then(budget_of).unwrap_or(r.episodes);
+        let budget = config.as_ref().and_then(|v| v.get("online")?.get("episodes")?.as_integer()).and_then(|n| u64::try_from(n).ok()).unwrap_or(r.episodes);
         let key = (task_order(&r.task), r.task.clone(), budget, setting.clone());
         let g = map.entry(key).or_insert_with(|| Group { setting, task: r.task.clone(), episodes: budget, agent: None, runs: Vec::new() });
         if g.agent.is_none() {
-            g.agent = config.as_deref().and_then(Agent::from_config);
+            g.agent = config.as_ref().and_then(Agent::from_value);
             if let Some(a) = &mut g.agent {
                 // Any other override is part of the setting: name it, so the row is not read as
                 // the plain agent (nor compared with the paper's).
@@ -173,12 +179,6 @@ fn groups(records: &[Record]) -> Vec<Group<'_>> {
         g.runs.sort_by_key(|r| r.seed);
     }
     out
-}
-
-/// `online.episodes` of a run's `config.toml`.
-fn budget_of(config: &str) -> Option<u64> {
-    let v: toml::Value = toml::from_str(config).ok()?;
-    v.get("online")?.get("episodes")?.as_integer().and_then(|n| u64::try_from(n).ok())
 }
 
 /// Mean and sample standard deviation (0 for one value).
