@@ -212,16 +212,34 @@ fn critic_step(critic: &mut Critic, opt: &mut ModuleOptimizer, loss: Tensor<1>, 
     *critic = opt.step(lr, critic.take(), g);
 }
 
-/// Runs `side` on a second thread of `scope` and `main` on this one, and returns both results
-/// (a panic on the second thread goes on here). The second thread flushes subnormals as the
-/// update's own thread does ([`FlushDenormals`]), so both compute alike.
-fn side_by_side<'s, A, B: Send + 's>(scope: &'s std::thread::Scope<'s, '_>, side: impl FnOnce() -> B + Send + 's, main: impl FnOnce() -> A) -> (A, B) {
-    let h = scope.spawn(move || {
-        let _ftz = FlushDenormals::new();
-        side()
+/// Runs `side` on the update helper thread and `main` on this one, and returns both results
+/// (a panic on the helper goes on here). The helper is one thread kept for the whole process
+/// (starting a thread per call cost about 50 µs, three times per update); it flushes subnormals
+/// as the update's own thread does ([`FlushDenormals`]), so both compute alike.
+fn side_by_side<A, B: Send>(side: impl FnOnce() -> B + Send, main: impl FnOnce() -> A) -> (A, B) {
+    let mut out = None;
+    let a = helper().in_place_scope(|sc| {
+        let out = &mut out;
+        sc.spawn(move |_| {
+            let _ftz = FlushDenormals::new();
+            *out = Some(side());
+        });
+        main()
     });
-    let a = main();
-    (a, h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
+    // The scope returns once the spawned job has run; it re-raises the job's panic instead.
+    (a, out.expect("the helper ran the job"))
+}
+
+/// The one helper thread of [`side_by_side`], started on first use.
+fn helper() -> &'static rayon::ThreadPool {
+    static HELPER: std::sync::OnceLock<rayon::ThreadPool> = std::sync::OnceLock::new();
+    HELPER.get_or_init(|| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .thread_name(|_| "awet-update-helper".into())
+            .build()
+            .unwrap_or_else(|e| panic!("cannot start the update helper thread: {e}"))
+    })
 }
 
 /// Threads an update may use (1 or 2): the twin critics' forward and backward passes run side
@@ -253,6 +271,7 @@ fn scalar(t: Tensor<1>) -> f64 {
 
 impl Agent {
     pub fn new(cfg: &Config, obs_dim: usize, act_dim: usize) -> Self {
+        crate::malloc::keep_freed_memory();
         let plain = Device::flex();
         let device = plain.clone().autodiff();
         let h = &cfg.network.hidden;
@@ -412,7 +431,7 @@ impl Agent {
             return (c1.forward(s.clone(), a.clone()), c2.forward(s, a));
         }
         let (s2, a2) = (s.clone(), a.clone());
-        std::thread::scope(|sc| side_by_side(sc, move || c2.forward(s2, a2), || c1.forward(s, a)))
+        side_by_side(move || c2.forward(s2, a2), || c1.forward(s, a))
     }
 
     /// One critic's own copy of an update's inputs (`expert`: with AWET's B_E terms).
@@ -595,7 +614,7 @@ impl Agent {
         let (p1, p2) = match &in2 {
             Some(in2) if parallel => {
                 let (critic1, critic2) = (&self.critic1, &self.critic2);
-                std::thread::scope(|sc| side_by_side(sc, || critic_pass(critic2, in2), || critic_pass(critic1, &in1)))
+                side_by_side(|| critic_pass(critic2, in2), || critic_pass(critic1, &in1))
             }
             Some(in2) => (critic_pass(&self.critic1, &in1), critic_pass(&self.critic2, in2)),
             // DDPG's one critic stands in both places; its loss is counted once below.
@@ -648,7 +667,7 @@ impl Agent {
             CriticLosses::Each(l1, l2) if twin => {
                 let losses = [scalar(l1.clone()), scalar(l2.clone())];
                 if parallel {
-                    std::thread::scope(|sc| side_by_side(sc, || critic_step(critic2, opt2, l2, lr), || critic_step(critic1, opt1, l1, lr)));
+                    side_by_side(|| critic_step(critic2, opt2, l2, lr), || critic_step(critic1, opt1, l1, lr));
                 } else {
                     critic_step(critic1, opt1, l1, lr);
                     critic_step(critic2, opt2, l2, lr);

@@ -7,6 +7,7 @@
 //! - [`buffer`]: the expert buffer D_E (with Monte-Carlo returns) and the agent ring buffer D_A.
 //! - [`agent`]: the TD3-based agent: offline stage and online update.
 //! - [`fpu`]: denormal floats flushed to zero while the networks train.
+//! - [`malloc`]: the allocator keeps freed memory for the next update.
 //! - [`trainer`]: the single-process trainer (the paper's loop) and its run directory.
 //! - [`rundir`]: the run directory both learners write.
 //! - [`service`]: the distributed learner: gRPC service, ingest, pacing, weight broadcast.
@@ -18,6 +19,7 @@ pub mod awet;
 pub mod buffer;
 pub mod config;
 pub mod fpu;
+pub mod malloc;
 pub mod nets;
 pub mod rundir;
 pub mod service;
