@@ -5,12 +5,17 @@
 //! with the median and least milliseconds per update over blocks of 20 (the two thread counts
 //! take turns block by block) and the matrix-multiply FLOPs each update needs. `UPDATES=N` sets
 //! the updates timed per variant and thread count (300), `VARIANTS=td3,…` picks variants.
+//! Last, `gemm_400x300` times the three matrix products of the networks' largest layer at batch
+//! 100 on one thread (forward, input gradient, weight gradient: 93% of an update's FLOPs): the
+//! rate that sets the floor of an update, its FLOPs over that rate.
 
 use std::time::Instant;
 
 use awet_learner::agent::Agent;
 use awet_learner::buffer::Batch;
 use awet_learner::config::{Config, Preset};
+use awet_learner::nets::matrix;
+use burn::tensor::Device;
 use rand::{Rng, SeedableRng};
 
 const OBS: usize = 10;
@@ -99,4 +104,36 @@ fn main() {
             );
         }
     }
+    if wanted("gemm_400x300") {
+        gemm_rate(&mut rng, updates);
+    }
+}
+
+/// Median time of the 400 × 300 layer's three products at batch 100 (`x·W`, `dY·Wᵀ`, `xᵀ·dY`),
+/// blocks of 20 rounds, on this thread: the matrix-multiply rate the update's FLOPs meet.
+fn gemm_rate(rng: &mut impl Rng, rounds: usize) {
+    let dev = Device::flex();
+    let mut v = |k: usize| (0..k).map(|_| rng.random_range(-1.0f32..1.0)).collect::<Vec<_>>();
+    let (x, w, dy) = (matrix(&v(100 * 400), 100, 400, &dev), matrix(&v(400 * 300), 400, 300, &dev), matrix(&v(100 * 300), 100, 300, &dev));
+    let round = || {
+        let y = x.clone().matmul(w.clone());
+        let dx = dy.clone().matmul(w.clone().transpose());
+        let dw = x.clone().transpose().matmul(dy.clone());
+        (y.into_data(), dx.into_data(), dw.into_data())
+    };
+    for _ in 0..BLOCK {
+        round();
+    }
+    let mut ms: Vec<f64> = (0..rounds.div_ceil(BLOCK).max(1))
+        .map(|_| {
+            let t = Instant::now();
+            for _ in 0..BLOCK {
+                round();
+            }
+            t.elapsed().as_secs_f64() * 1e3 / (3 * BLOCK) as f64
+        })
+        .collect();
+    ms.sort_by(f64::total_cmp);
+    let flop = 2.0 * 100.0 * 400.0 * 300.0;
+    println!("{{\"variant\": \"gemm_400x300\", \"threads\": 1, \"ms_per_product\": {:.4}, \"mflop_per_product\": {:.1}, \"gflops\": {:.2}}}", ms[ms.len() / 2], flop / 1e6, flop / (ms[ms.len() / 2] * 1e-3) / 1e9);
 }

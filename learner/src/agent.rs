@@ -27,7 +27,7 @@ use rand_distr::{Distribution, Normal};
 use crate::adam::FusedAdam;
 use crate::awet::{self, AgentAdvantage};
 use crate::buffer::{AgentBuffer, Batch, ExpertBuffer};
-use crate::config::{Advantage, Algo, Config, Preset, Rlfd};
+use crate::config::{Advantage, Algo, AwetConfig, Config, Preset, Rlfd};
 use crate::fpu::FlushDenormals;
 use crate::nets::{matrix, Actor, Critic};
 
@@ -181,6 +181,55 @@ struct CriticPass {
     l_be: Option<Tensor<1>>,
     q_mean_a: f64,
     q_mean_e: f64,
+}
+
+/// One share of a deterministic actor step (TD3 and DDPG bases): some rows of B_A's states and
+/// of B_E's states and actions, and the full sizes of both batches.
+struct ActorRows {
+    s_a: Tensor<2>,
+    expert: Option<(Tensor<2>, Tensor<2>)>,
+    n_a: usize,
+    n_e: usize,
+}
+
+/// The actor loss's share over `x`'s rows, for TD3 and DDPG with or without AWET (eq. 14 or
+/// the reference's): every mean over B_A or B_E is taken as the sum over these rows divided by
+/// the batch's full size, and the losses are linear in those means, so the shares of disjoint
+/// rows add up to the loss on the whole batches. `c2`: the twin critic, whose minimum with
+/// `c1` the paper's loss takes (`None` for DDPG).
+fn actor_loss_share(actor: &Actor, c1: &Critic, c2: Option<&Critic>, x: &ActorRows, aw: &AwetConfig, preset: Preset) -> Tensor<1> {
+    let q_min = |s: Tensor<2>, a: Tensor<2>| match c2 {
+        Some(c2) => c1.forward(s.clone(), a.clone()).min_pair(c2.forward(s, a)),
+        None => c1.forward(s, a),
+    };
+    let (n_a, n_e) = (x.n_a as f64, x.n_e as f64);
+    let mu_a = actor.forward(x.s_a.clone());
+    let Some((s_e, a_e)) = x.expert.as_ref().filter(|_| aw.enabled) else {
+        return c1.forward(x.s_a.clone(), mu_a).sum().div_scalar(n_a).neg();
+    };
+    let mu_e = actor.forward(s_e.clone());
+    let sq_err = (mu_e.clone() - a_e.clone()).square();
+    match preset {
+        Preset::Paper => {
+            let l_qa = q_min(x.s_a.clone(), mu_a).sum().div_scalar(n_a);
+            let l_qe = q_min(s_e.clone(), mu_e).sum().div_scalar(n_e);
+            let l_bc = sq_err.sum().div_scalar(n_e);
+            awet::actor_loss_paper(l_qa, l_qe, l_bc, aw.c_l)
+        }
+        Preset::Reference => {
+            let q1_a = c1.forward(x.s_a.clone(), mu_a).sum().div_scalar(n_a);
+            let q1_e = c1.forward(s_e.clone(), mu_e).sum().div_scalar(n_e);
+            let mse = sq_err.sum().div_scalar(n_e * a_e.dims()[1] as f64);
+            awet::actor_loss_reference(q1_a, q1_e, mse, aw.c_e, x.n_e)
+        }
+    }
+}
+
+/// Backward of one actor-loss share: the loss's value and the actor's gradients.
+fn actor_share_grads(actor: &Actor, loss: Tensor<1>) -> (f64, GradientsParams) {
+    let value = scalar(loss.clone());
+    let mut grads = loss.backward();
+    (value, GradientsParams::from_module(&mut grads, actor))
 }
 
 fn critic_pass(critic: &Critic, x: &CriticInputs) -> CriticPass {
@@ -414,11 +463,66 @@ impl Agent {
     }
 
     fn states(&self, b: &Batch, next: bool, device: &Device) -> Tensor<2> {
-        let rows = if next { &b.next_obs } else { &b.obs };
+        self.state_rows(if next { &b.next_obs } else { &b.obs }, 0..b.len, device)
+    }
+
+    /// Rows `r` of the observations `obs` (`obs_dim` values per row), scaled as the networks take them.
+    fn state_rows(&self, obs: &[f32], r: std::ops::Range<usize>, device: &Device) -> Tensor<2> {
+        let rows = &obs[r.start * self.obs_dim..r.end * self.obs_dim];
         match &self.obs_norm {
-            None => matrix(rows, b.len, self.obs_dim, device),
-            Some(norm) => matrix(&norm.apply(rows), b.len, self.obs_dim, device),
+            None => matrix(rows, r.len(), self.obs_dim, device),
+            Some(norm) => matrix(&norm.apply(rows), r.len(), self.obs_dim, device),
         }
+    }
+
+    /// The target actor's actions μθ'(s') on B_A's next states: the batch's first and second
+    /// halves, side by side when the update has two threads (the same values with one).
+    fn target_policy(&self, agent: &Batch, plain: &Device) -> Tensor<2> {
+        let (n, actor) = (agent.len, &self.actor_target);
+        let h = n / 2;
+        if h == 0 {
+            return actor.forward(self.states(agent, true, plain));
+        }
+        let (s1, s2) = (self.state_rows(&agent.next_obs, 0..h, plain), self.state_rows(&agent.next_obs, h..n, plain));
+        let (a1, a2) = if self.threads > 1 { side_by_side(|| actor.forward(s2), || actor.forward(s1)) } else { (actor.forward(s1), actor.forward(s2)) };
+        Tensor::cat(vec![a1, a2], 0)
+    }
+
+    /// Rows `ra` of B_A and `re` of B_E (with AWET) as one share of an actor step.
+    fn actor_rows(&self, agent: &Batch, expert: &Batch, ra: std::ops::Range<usize>, re: std::ops::Range<usize>) -> ActorRows {
+        let (dev, act, with_e) = (&self.device, self.act_dim, self.cfg.awet.enabled);
+        ActorRows {
+            s_a: self.state_rows(&agent.obs, ra, dev),
+            expert: with_e.then(|| (self.state_rows(&expert.obs, re.clone(), dev), matrix(&expert.act[re.start * act..re.end * act], re.len(), act, dev))),
+            n_a: agent.len,
+            n_e: if with_e { expert.len } else { 0 },
+        }
+    }
+
+    /// The deterministic actor step's loss and the actor's gradients (TD3 and DDPG bases, with
+    /// or without AWET), from two shares of the rows, each batch's first half and second half
+    /// ([`actor_loss_share`]), side by side when the update has two threads. The shares and
+    /// their sum (first + second) are the same with one thread or two.
+    fn actor_step_shares(&self, agent: &Batch, expert: &Batch) -> (f64, GradientsParams) {
+        let (dev, aw, preset) = (&self.device, &self.cfg.awet, self.cfg.preset);
+        let (n_a, n_e) = (agent.len, if aw.enabled { expert.len } else { 0 });
+        let rows = |ra, re| self.actor_rows(agent, expert, ra, re);
+        let c2 = self.twin().then_some(&self.critic2);
+        let whole = || actor_share_grads(&self.actor, actor_loss_share(&self.actor, &self.critic1, c2, &rows(0..n_a, 0..n_e), aw, preset));
+        let (h_a, h_e) = (n_a / 2, n_e / 2);
+        if h_a == 0 || (n_e > 0 && h_e == 0) {
+            return whole();
+        }
+        let (first, second) = (rows(0..h_a, 0..h_e), rows(h_a..n_a, h_e..n_e));
+        // The second share's networks are new leaves on the same parameters, so the two
+        // autodiff graphs share no node.
+        let actor2 = self.actor.clone().fork(dev);
+        let (c1b, c2b) = (self.critic1.clone().fork(dev), c2.map(|c| c.clone().fork(dev)));
+        let one = || actor_share_grads(&self.actor, actor_loss_share(&self.actor, &self.critic1, c2, &first, aw, preset));
+        let two = || actor_share_grads(&actor2, actor_loss_share(&actor2, &c1b, c2b.as_ref(), &second, aw, preset));
+        let ((v1, mut g), (v2, g2)) = if self.threads > 1 { side_by_side(two, one) } else { (one(), two()) };
+        self.actor.mlp.add_grads(&mut g, g2);
+        (v1 + v2, g)
     }
     fn actions(&self, b: &Batch, device: &Device) -> Tensor<2> {
         matrix(&b.act, b.len, self.act_dim, device)
@@ -586,12 +690,12 @@ impl Agent {
         let y = match self.cfg.algo {
             Algo::Td3 => {
                 let noise = self.normal(n_a, on.target_noise, &plain);
-                let a2 = awet::target_action(self.actor_target.forward(s2.clone()), noise, on.target_noise_clip);
+                let a2 = awet::target_action(self.target_policy(agent, &plain), noise, on.target_noise_clip);
                 let (q1, q2) = self.target_qs(s2, a2, parallel);
                 awet::td3_target(r, done, q1, q2, on.gamma)
             }
             Algo::Ddpg => {
-                let a2 = self.actor_target.forward(s2.clone());
+                let a2 = self.target_policy(agent, &plain);
                 awet::ddpg_target(r, done, self.critic1_target.forward(s2, a2), on.gamma)
             }
             Algo::Sac => {
@@ -694,7 +798,14 @@ impl Agent {
         self.updates += 1;
 
         let delay = if self.cfg.algo == Algo::Td3 { on.policy_delay as u64 } else { 1 };
-        if self.updates % delay == 0 {
+        if self.updates % delay == 0 && !self.sac() && self.cfg.rlfd.method == Rlfd::None {
+            let live = self.freeze_critics();
+            let (loss, g) = self.actor_step_shares(agent, expert);
+            m.actor_loss = Some(loss);
+            self.thaw(live);
+            self.actor = self.actor_opt.step(lr, self.actor.take(), g);
+            self.soft_update_targets(on.tau);
+        } else if self.updates % delay == 0 {
             let live = self.freeze_critics();
             let alpha = self.alpha();
             let pa = self.policy_actions(s_a.clone());
@@ -757,16 +868,20 @@ impl Agent {
                 m.alpha = Some(self.alpha());
             }
 
-            let tau = on.tau;
-            if !self.sac() {
-                self.actor_target.mlp.soft_update(&self.actor.mlp, tau);
-            }
-            self.critic1_target.mlp.soft_update(&self.critic1.mlp, tau);
-            if twin {
-                self.critic2_target.mlp.soft_update(&self.critic2.mlp, tau);
-            }
+            self.soft_update_targets(on.tau);
         }
         m
+    }
+
+    /// Polyak averaging of every target network (SAC has no target actor).
+    fn soft_update_targets(&mut self, tau: f64) {
+        if !self.sac() {
+            self.actor_target.mlp.soft_update(&self.actor.mlp, tau);
+        }
+        self.critic1_target.mlp.soft_update(&self.critic1.mlp, tau);
+        if self.twin() {
+            self.critic2_target.mlp.soft_update(&self.critic2.mlp, tau);
+        }
     }
 }
 
@@ -874,6 +989,34 @@ mod tests {
             let (one, two) = (run(1), run(2));
             assert_ne!(one.0[0], one.0[5], "{setting:?}: the updates train");
             assert_eq!(one, two, "{setting:?}");
+        }
+    }
+
+    /// The two shares of a deterministic actor step (first and second halves of each batch, odd
+    /// sizes included) give the loss and the gradients of the whole batches, for plain TD3,
+    /// AWET-TD3 with either preset and AWET-DDPG.
+    #[test]
+    fn actor_step_shares_add_up_to_the_whole_batches() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/configs/reacher.toml");
+        let settings: [&[&str]; 4] = [&["awet.enabled=false"], &["preset=\"paper\""], &["preset=\"reference\""], &["algo=\"ddpg\""]];
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for setting in settings {
+            let o: Vec<String> = setting.iter().map(|s| s.to_string()).chain(["network.hidden=[16, 16]".to_owned()]).collect();
+            let a = Agent::new(&Config::load(&path, &o).unwrap_or_else(|e| panic!("{e}")), 10, 2);
+            let (b_a, b_e) = (batch(&mut rng, 7), batch(&mut rng, 5));
+            let n_e = if a.cfg.awet.enabled { 5 } else { 0 };
+            let c2 = a.twin().then_some(&a.critic2);
+            let whole = actor_loss_share(&a.actor, &a.critic1, c2, &a.actor_rows(&b_a, &b_e, 0..7, 0..n_e), &a.cfg.awet, a.cfg.preset);
+            let (whole_loss, whole_grads) = actor_share_grads(&a.actor, whole);
+            let (loss, grads) = a.actor_step_shares(&b_a, &b_e);
+            assert!((loss - whole_loss).abs() <= 1e-5 * whole_loss.abs().max(1.0), "{setting:?}: {loss} vs {whole_loss}");
+            let (g, w) = (a.actor.mlp.flat_grads(&grads), a.actor.mlp.flat_grads(&whole_grads));
+            assert_eq!(g.len(), w.len());
+            let scale = w.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+            assert!(scale > 0.0, "{setting:?}: the actor has a gradient");
+            for (x, y) in g.iter().zip(&w) {
+                assert!((x - y).abs() <= 1e-5 * scale, "{setting:?}: {x} vs {y}");
+            }
         }
     }
 

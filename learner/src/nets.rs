@@ -2,7 +2,8 @@
 //! in burn. Trained copies live on an autodiff device; target copies on the plain device, so
 //! target computations record no graph.
 
-use burn::module::{Module, Param};
+use burn::module::{Module, Param, ParamId};
+use burn::optim::GradientsParams;
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor, TensorData};
@@ -43,6 +44,30 @@ impl Mlp {
     /// (a clone would share them, and every parameter would be copied).
     pub fn take(&mut self) -> Mlp {
         Mlp { layers: std::mem::take(&mut self.layers) }
+    }
+
+    /// Adds `other`'s gradient of every weight and bias of this network to `grads`'
+    /// (`grads + other`, in that order).
+    pub fn add_grads(&self, grads: &mut GradientsParams, mut other: GradientsParams) {
+        for l in &self.layers {
+            add_grad::<2>(grads, &mut other, l.weight.id);
+            if let Some(b) = &l.bias {
+                add_grad::<1>(grads, &mut other, b.id);
+            }
+        }
+    }
+
+    /// Every weight's and bias's gradient in `grads`, flattened in layer order (tests).
+    #[cfg(test)]
+    pub fn flat_grads(&self, grads: &GradientsParams) -> Vec<f32> {
+        let values = |t: Option<Tensor<1>>| t.map(|t| t.into_data().try_to_vec::<f32>().unwrap_or_default()).unwrap_or_default();
+        self.layers
+            .iter()
+            .flat_map(|l| {
+                let w = values(grads.get::<2>(l.weight.id).map(|t| t.flatten(0, 1)));
+                w.into_iter().chain(values(l.bias.as_ref().and_then(|b| grads.get::<1>(b.id))))
+            })
+            .collect()
     }
 
     /// Sum of the squares of every weight and bias (the L2 term of eq. 2 and eq. 5).
@@ -92,6 +117,14 @@ impl Mlp {
                 )
             })
             .collect()
+    }
+}
+
+fn add_grad<const D: usize>(grads: &mut GradientsParams, other: &mut GradientsParams, id: ParamId) {
+    match (grads.remove::<D>(id), other.remove::<D>(id)) {
+        (Some(a), Some(b)) => grads.register(id, a + b),
+        (Some(g), None) | (None, Some(g)) => grads.register(id, g),
+        (None, None) => {}
     }
 }
 
