@@ -291,8 +291,9 @@ fn helper() -> &'static rayon::ThreadPool {
     })
 }
 
-/// Threads an update may use (1 or 2): the twin critics' forward and backward passes run side
-/// by side on two. Results do not depend on it: each critic's arithmetic is the same.
+/// Threads an update may use (1 or 2): on two, the twin critics' forward and backward passes,
+/// and the two halves of the target actor's pass and of the actor step, run side by side.
+/// Results do not depend on it: each critic's and each half's arithmetic is the same.
 static UPDATE_THREADS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
 
 /// Sets the threads each agent built from now on uses for its updates (clamped to 1..=2);
@@ -524,6 +525,7 @@ impl Agent {
         self.actor.mlp.add_grads(&mut g, g2);
         (v1 + v2, g)
     }
+
     fn actions(&self, b: &Batch, device: &Device) -> Tensor<2> {
         matrix(&b.act, b.len, self.act_dim, device)
     }
@@ -679,9 +681,10 @@ impl Agent {
         let (dev, plain) = (self.device.clone(), self.plain.clone());
         let n_a = agent.len;
         let twin = self.twin();
-        // Two threads where each critic's loss is its own: TD3 and SAC, plain or with eq. 11.
-        // The reference preset's one loss over both critics trains them in one backward pass;
-        // side by side target passes alone cost it more than they save (measured).
+        // The critics on two threads where each critic's loss is its own: TD3 and SAC, plain or
+        // with eq. 11. The reference preset's one loss over both critics trains them in one
+        // backward pass; side by side target critics alone cost it more than they saved
+        // (measured 2026-12-16, when the second thread was started per call).
         let parallel = twin && self.threads > 1 && !(aw.enabled && self.cfg.preset == Preset::Reference);
 
         // The target on B_A, on the plain device: no graph.

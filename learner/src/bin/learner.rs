@@ -27,8 +27,9 @@ struct Cli {
     /// The service's listen address (overrides service.listen).
     #[arg(long)]
     listen: Option<String>,
-    /// Threads per update, 1 or 2 (default: 2 where the machine has 2 cores or more): the twin
-    /// critics train side by side on two. The results are the same either way.
+    /// Threads per update, 1 or 2 (default: 2 where the machine has 2 cores or more): on two,
+    /// the twin critics, and the halves of each batch in the actor's passes, train side by
+    /// side. The results are the same either way.
     #[arg(long, value_parser = clap::value_parser!(u8).range(1..=2))]
     update_threads: Option<u8>,
     /// Print the config as resolved (file, overrides, defaults) and exit, without running.
