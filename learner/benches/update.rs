@@ -1,13 +1,14 @@
 //! Time per update of AWET-TD3 (both presets) and plain TD3 at batch 100 with Reacher-sized
 //! networks (obs 10, act 2, hidden [400, 300]), on random data. Run: `cargo bench -p awet-learner
 //! --bench update` (or `deploy/bench-update.sh`, which adds Stable-Baselines3 in the same run).
-//! Prints one JSON line per variant and thread count (1, then 2: the twin critics side by side)
-//! with the median and least milliseconds per update over blocks of 20 (the two thread counts
-//! take turns block by block) and the matrix-multiply FLOPs each update needs. `UPDATES=N` sets
-//! the updates timed per variant and thread count (300), `VARIANTS=td3,…` picks variants.
-//! Last, `gemm_400x300` times the three matrix products of the networks' largest layer at batch
-//! 100 on one thread (forward, input gradient, weight gradient: 93% of an update's FLOPs): the
-//! rate that sets the floor of an update, its FLOPs over that rate.
+//! Prints one JSON line per variant and thread count (1, then 2: the twin critics and the halves
+//! of the actor's passes side by side) with the median and least milliseconds per update over
+//! blocks of 20 (the two thread counts take turns block by block) and the matrix-multiply FLOPs
+//! each update needs. `UPDATES=N` sets the updates timed per variant and thread count (300),
+//! `VARIANTS=td3,…` picks variants. Last, `gemm_400x300` times the three matrix products of the
+//! networks' largest layer at batch 100 on one thread (forward, input gradient, weight gradient;
+//! the layer is about 96% of an update's FLOPs): the rate that sets the floor of an update, its
+//! FLOPs over that rate.
 
 use std::time::Instant;
 
