@@ -198,29 +198,50 @@ struct ActorRows {
 /// rows add up to the loss on the whole batches. `c2`: the twin critic, whose minimum with
 /// `c1` the paper's loss takes (`None` for DDPG).
 fn actor_loss_share(actor: &Actor, c1: &Critic, c2: Option<&Critic>, x: &ActorRows, aw: &AwetConfig, preset: Preset) -> Tensor<1> {
-    let q_min = |s: Tensor<2>, a: Tensor<2>| match c2 {
-        Some(c2) => c1.forward(s.clone(), a.clone()).min_pair(c2.forward(s, a)),
-        None => c1.forward(s, a),
-    };
-    let (n_a, n_e) = (x.n_a as f64, x.n_e as f64);
     let mu_a = actor.forward(x.s_a.clone());
     let Some((s_e, a_e)) = x.expert.as_ref().filter(|_| aw.enabled) else {
-        return c1.forward(x.s_a.clone(), mu_a).sum().div_scalar(n_a).neg();
+        return c1.forward(x.s_a.clone(), mu_a).sum().div_scalar(x.n_a as f64).neg();
     };
     let mu_e = actor.forward(s_e.clone());
-    let sq_err = (mu_e.clone() - a_e.clone()).square();
+    let e = ExpertActions { s: s_e.clone(), a: a_e.clone(), q: mu_e.clone(), bc: mu_e };
+    awet_actor_loss(c1, c2, x.s_a.clone(), mu_a, e, (x.n_a, x.n_e), aw, preset)
+}
+
+/// B_E's rows as an AWET actor loss reads them: states `s` and actions `a`, and the policy's
+/// actions on `s`: `q`, the one the critics judge, and `bc`, the one compared with `a` (both
+/// μθ(s) for TD3 and DDPG; SAC's sampled action and its mean action).
+struct ExpertActions {
+    s: Tensor<2>,
+    a: Tensor<2>,
+    q: Tensor<2>,
+    bc: Tensor<2>,
+}
+
+/// AWET's actor loss, eq. 14 (paper preset: the minimum of the critics `c1`, `c2`) or the
+/// reference's (critic 1 only), on some rows of B_A (states `s_a`, the policy's actions `mu_a`)
+/// and of B_E (`e`). Every mean is the sum over the rows given divided by the batch's full size
+/// in `(n_a, n_e)`, so on the whole batches it is the plain mean.
+#[allow(clippy::too_many_arguments)]
+fn awet_actor_loss(c1: &Critic, c2: Option<&Critic>, s_a: Tensor<2>, mu_a: Tensor<2>, e: ExpertActions, (n_a, n_e): (usize, usize), aw: &AwetConfig, preset: Preset) -> Tensor<1> {
+    let sq_err = (e.bc - e.a).square();
+    let act_dim = sq_err.dims()[1];
+    let (rows_a, rows_e) = (n_a as f64, n_e as f64);
     match preset {
         Preset::Paper => {
-            let l_qa = q_min(x.s_a.clone(), mu_a).sum().div_scalar(n_a);
-            let l_qe = q_min(s_e.clone(), mu_e).sum().div_scalar(n_e);
-            let l_bc = sq_err.sum().div_scalar(n_e);
+            let q_min = |s: Tensor<2>, a: Tensor<2>| match c2 {
+                Some(c2) => c1.forward(s.clone(), a.clone()).min_pair(c2.forward(s, a)),
+                None => c1.forward(s, a),
+            };
+            let l_qa = q_min(s_a, mu_a).sum().div_scalar(rows_a);
+            let l_qe = q_min(e.s, e.q).sum().div_scalar(rows_e);
+            let l_bc = sq_err.sum().div_scalar(rows_e);
             awet::actor_loss_paper(l_qa, l_qe, l_bc, aw.c_l)
         }
         Preset::Reference => {
-            let q1_a = c1.forward(x.s_a.clone(), mu_a).sum().div_scalar(n_a);
-            let q1_e = c1.forward(s_e.clone(), mu_e).sum().div_scalar(n_e);
-            let mse = sq_err.sum().div_scalar(n_e * a_e.dims()[1] as f64);
-            awet::actor_loss_reference(q1_a, q1_e, mse, aw.c_e, x.n_e)
+            let q1_a = c1.forward(s_a, mu_a).sum().div_scalar(rows_a);
+            let q1_e = c1.forward(e.s, e.q).sum().div_scalar(rows_e);
+            let mse = sq_err.sum().div_scalar(rows_e * act_dim as f64);
+            awet::actor_loss_reference(q1_a, q1_e, mse, aw.c_e, n_e)
         }
     }
 }
@@ -277,6 +298,17 @@ fn side_by_side<A, B: Send>(side: impl FnOnce() -> B + Send, main: impl FnOnce()
     });
     // The scope returns once the spawned job has run; it re-raises the job's panic instead.
     (a, out.expect("the helper ran the job"))
+}
+
+/// Runs `first` and `second` side by side when `two_threads` ([`side_by_side`], `second` on the
+/// helper), or in turn, `first` first; the results are the same either way.
+fn both<A, B: Send>(two_threads: bool, first: impl FnOnce() -> A, second: impl FnOnce() -> B + Send) -> (A, B) {
+    if two_threads {
+        side_by_side(second, first)
+    } else {
+        let a = first();
+        (a, second())
+    }
 }
 
 /// The one helper thread of [`side_by_side`], started on first use.
@@ -485,7 +517,7 @@ impl Agent {
             return actor.forward(self.states(agent, true, plain));
         }
         let (s1, s2) = (self.state_rows(&agent.next_obs, 0..h, plain), self.state_rows(&agent.next_obs, h..n, plain));
-        let (a1, a2) = if self.threads > 1 { side_by_side(|| actor.forward(s2), || actor.forward(s1)) } else { (actor.forward(s1), actor.forward(s2)) };
+        let (a1, a2) = both(self.threads > 1, || actor.forward(s1), || actor.forward(s2));
         Tensor::cat(vec![a1, a2], 0)
     }
 
@@ -521,7 +553,7 @@ impl Agent {
         let (c1b, c2b) = (self.critic1.clone().fork(dev), c2.map(|c| c.clone().fork(dev)));
         let one = || actor_share_grads(&self.actor, actor_loss_share(&self.actor, &self.critic1, c2, &first, aw, preset));
         let two = || actor_share_grads(&actor2, actor_loss_share(&actor2, &c1b, c2b.as_ref(), &second, aw, preset));
-        let ((v1, mut g), (v2, g2)) = if self.threads > 1 { side_by_side(two, one) } else { (one(), two()) };
+        let ((v1, mut g), (v2, g2)) = both(self.threads > 1, one, two);
         self.actor.mlp.add_grads(&mut g, g2);
         (v1 + v2, g)
     }
@@ -530,14 +562,23 @@ impl Agent {
         matrix(&b.act, b.len, self.act_dim, device)
     }
 
+    /// Backward of `loss`, one loss over both critics (DDPG: its one critic), and one Adam step
+    /// of each critic.
+    fn critics_step(&mut self, loss: Tensor<1>, lr: f64) {
+        let mut grads = loss.backward();
+        let g1 = GradientsParams::from_module(&mut grads, &self.critic1);
+        self.critic1 = self.critic1_opt.step(lr, self.critic1.take(), g1);
+        if self.twin() {
+            let g2 = GradientsParams::from_module(&mut grads, &self.critic2);
+            self.critic2 = self.critic2_opt.step(lr, self.critic2.take(), g2);
+        }
+    }
+
     /// Both target critics' Q(s, a), side by side on two threads if `parallel`.
     fn target_qs(&self, s: Tensor<2>, a: Tensor<2>, parallel: bool) -> (Tensor<2>, Tensor<2>) {
         let (c1, c2) = (&self.critic1_target, &self.critic2_target);
-        if !parallel {
-            return (c1.forward(s.clone(), a.clone()), c2.forward(s, a));
-        }
         let (s2, a2) = (s.clone(), a.clone());
-        side_by_side(move || c2.forward(s2, a2), || c1.forward(s, a))
+        both(parallel, || c1.forward(s, a), move || c2.forward(s2, a2))
     }
 
     /// One critic's own copy of an update's inputs (`expert`: with AWET's B_E terms).
@@ -573,13 +614,7 @@ impl Agent {
             } else {
                 l1.clone()
             };
-            let mut grads = if twin { l1.clone() + l2.clone() } else { l1.clone() }.backward();
-            let g1 = GradientsParams::from_module(&mut grads, &self.critic1);
-            self.critic1 = self.critic1_opt.step(lr, self.critic1.take(), g1);
-            if twin {
-                let g2 = GradientsParams::from_module(&mut grads, &self.critic2);
-                self.critic2 = self.critic2_opt.step(lr, self.critic2.take(), g2);
-            }
+            self.critics_step(if twin { l1.clone() + l2.clone() } else { l1.clone() }, lr);
             if step + 1 == steps {
                 last = [scalar(l1), scalar(l2)];
             }
@@ -719,11 +754,10 @@ impl Agent {
         let in2 = twin.then(|| self.critic_inputs(agent, expert_rows, &y));
         let s_a = in1.s_a.clone();
         let (p1, p2) = match &in2 {
-            Some(in2) if parallel => {
+            Some(in2) => {
                 let (critic1, critic2) = (&self.critic1, &self.critic2);
-                side_by_side(|| critic_pass(critic2, in2), || critic_pass(critic1, &in1))
+                both(parallel, || critic_pass(critic1, &in1), || critic_pass(critic2, in2))
             }
-            Some(in2) => (critic_pass(&self.critic1, &in1), critic_pass(&self.critic2, in2)),
             // DDPG's one critic stands in both places; its loss is counted once below.
             None => {
                 let p1 = critic_pass(&self.critic1, &in1);
@@ -769,32 +803,16 @@ impl Agent {
             }
         };
         let lr = self.cfg.network.lr;
-        let (critic1, opt1, critic2, opt2) = (&mut self.critic1, &mut self.critic1_opt, &mut self.critic2, &mut self.critic2_opt);
         m.critic_loss = match losses {
             CriticLosses::Each(l1, l2) if twin => {
                 let losses = [scalar(l1.clone()), scalar(l2.clone())];
-                if parallel {
-                    side_by_side(|| critic_step(critic2, opt2, l2, lr), || critic_step(critic1, opt1, l1, lr));
-                } else {
-                    critic_step(critic1, opt1, l1, lr);
-                    critic_step(critic2, opt2, l2, lr);
-                }
+                let (critic1, opt1, critic2, opt2) = (&mut self.critic1, &mut self.critic1_opt, &mut self.critic2, &mut self.critic2_opt);
+                both(parallel, || critic_step(critic1, opt1, l1, lr), || critic_step(critic2, opt2, l2, lr));
                 losses
             }
-            CriticLosses::Each(l, _) => {
+            CriticLosses::Each(l, _) | CriticLosses::Joint(l) => {
                 let v = scalar(l.clone());
-                critic_step(critic1, opt1, l, lr);
-                [v, v]
-            }
-            CriticLosses::Joint(l) => {
-                let v = scalar(l.clone());
-                let mut grads = l.backward();
-                let g1 = GradientsParams::from_module(&mut grads, &*critic1);
-                *critic1 = opt1.step(lr, critic1.take(), g1);
-                if twin {
-                    let g2 = GradientsParams::from_module(&mut grads, &*critic2);
-                    *critic2 = opt2.step(lr, critic2.take(), g2);
-                }
+                self.critics_step(l, lr);
                 [v, v]
             }
         };
@@ -841,20 +859,14 @@ impl Agent {
             } else {
                 let (s_e, a_e) = (self.states(expert, false, &dev), self.actions(expert, &dev));
                 let pe = self.policy_actions(s_e.clone());
-                let (loss, w_qa) = match self.cfg.preset {
-                    Preset::Paper => {
-                        let l_qa = self.q_min(s_a, pa.q).mean();
-                        let l_qe = self.q_min(s_e, pe.q).mean();
-                        let l_bc = (pe.bc - a_e).square().sum_dim(1).mean();
-                        (awet::actor_loss_paper(l_qa, l_qe, l_bc, aw.c_l), 1.0)
-                    }
-                    Preset::Reference => {
-                        let q1_a = self.critic1.forward(s_a, pa.q).mean();
-                        let q1_e = self.critic1.forward(s_e, pe.q).mean();
-                        (awet::actor_loss_reference(q1_a, q1_e, (pe.bc - a_e).square().mean(), aw.c_e, expert.len), 1e-3 * (1.0 - aw.c_e))
-                    }
+                let e = ExpertActions { s: s_e, a: a_e, q: pe.q, bc: pe.bc };
+                let c2 = self.twin().then_some(&self.critic2);
+                let loss = awet_actor_loss(&self.critic1, c2, s_a, pa.q, e, (agent.len, expert.len), &aw, self.cfg.preset);
+                // A stochastic policy's entropy term (SAC), weighted like the agent's Q term.
+                let w_qa = match self.cfg.preset {
+                    Preset::Paper => 1.0,
+                    Preset::Reference => 1e-3 * (1.0 - aw.c_e),
                 };
-                // SAC's entropy term, weighted like the agent's Q term.
                 match &log_prob {
                     Some(lp) => loss + lp.clone().mul_scalar(alpha * w_qa),
                     None => loss,
