@@ -120,6 +120,15 @@ pub struct OnlineConfig {
     pub time_limit: TimeLimit,
 }
 
+impl OnlineConfig {
+    /// Training episodes rolled out before a run gives up (kept, discarded by ET or failed): 20
+    /// per budgeted episode, so a policy that ET discards every time (the paper's loop adds no
+    /// updates after a discarded episode) ends the run instead of spinning.
+    pub fn max_attempts(&self) -> usize {
+        20 * self.episodes
+    }
+}
+
 /// How D_A stores the step at which an episode reaches its time limit T (no task has a true
 /// terminal state; the observation does not hold the time).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

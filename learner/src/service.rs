@@ -870,9 +870,9 @@ impl Shared {
             if st.episodes_kept >= budget {
                 return Work::Stop;
             }
-            // The single-process trainer's cap: 20 attempts per budgeted episode.
-            if st.episodes_discarded >= 20 * budget {
-                log(&format!("stopping: the actors discarded {} episodes by ET (20 per budgeted episode)", st.episodes_discarded));
+            // The single-process trainer's cap on attempts.
+            if st.episodes_kept + st.episodes_discarded >= self.cfg.online.max_attempts() as u64 {
+                log(&format!("stopping: {} episodes kept and {} discarded by ET, the cap of {} attempts", st.episodes_kept, st.episodes_discarded, self.cfg.online.max_attempts()));
                 return Work::Stop;
             }
             // Caught up: publish (so actors, the lockstep one in particular, get the newest),

@@ -278,7 +278,7 @@ pub fn run(cfg: &Config, run_dir: &Path, log: &mut dyn FnMut(&str)) -> Result<Re
         out.eval_line(0, agent.updates(), &report)?;
         log(&format!("after the offline stage: eval success {:.0}%, return {:.2}", 100.0 * report.success_rate, report.mean_return));
     }
-    let max_attempts = 20 * cfg.online.episodes;
+    let max_attempts = cfg.online.max_attempts();
     let mut attempt = 0;
     while kept < cfg.online.episodes && attempt < max_attempts {
         let seed = episode_seed(cfg.seed, SeedStream::Train, attempt as u64);
