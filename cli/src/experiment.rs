@@ -80,6 +80,10 @@ pub struct Record {
     /// Seconds since the Unix epoch when the run finished.
     pub finished_at: u64,
     pub machine: String,
+    /// The commit the learner was built from (its `report.json`); empty in records written
+    /// before the learner reported it.
+    #[serde(default)]
+    pub commit: String,
 }
 
 /// The runs of a plan, in order: settings, then grid points, then seeds.
@@ -127,6 +131,21 @@ fn learner_cmd(run: &Run) -> Command {
         cmd.arg("--set").arg(o);
     }
     cmd
+}
+
+/// The commit the learner binary was built from, by its `--version` (`learner 0.1.0 (commit
+/// C)`), and a warning when that is not the checkout's clean `HEAD`: a stale build would put
+/// another code's results in the ledger.
+fn learner_commit() -> Result<(String, Option<String>), Failure> {
+    let out = Command::new(learner_bin()).arg("--version").output().with_context(|| format!("starting {}", learner_bin().display()))?;
+    let text = String::from_utf8_lossy(&out.stdout);
+    let commit = text.split("(commit ").nth(1).and_then(|t| t.split(')').next()).unwrap_or("unknown").to_owned();
+    let head = Command::new("git").args(["rev-parse", "--short=12", "HEAD"]).output().ok().filter(|o| o.status.success()).map(|o| String::from_utf8_lossy(&o.stdout).trim().to_owned());
+    let warning = match head {
+        Some(head) if head != commit => Some(format!("the learner was built from commit {commit}, the checkout is at {head}: rebuild it (cargo build --release) unless that is meant")),
+        _ => None,
+    };
+    Ok((commit, warning))
 }
 
 /// The run's identity: SHA-256 (first 16 hex digits) of its resolved config.
@@ -192,6 +211,7 @@ fn execute(run: &Run, hash: &str, run_dir: &Path, update_threads: usize) -> anyh
         run_dir: run_dir.display().to_string(),
         finished_at: SystemTime::now().duration_since(SystemTime::UNIX_EPOCH).map_or(0, |d| d.as_secs()),
         machine: machine(),
+        commit: r["commit"].as_str().unwrap_or_default().to_owned(),
     })
 }
 
@@ -213,6 +233,11 @@ pub fn run(a: ExperimentArgs) -> Result<(), Failure> {
     }
     let plan = load_plan(&a.plan)?;
     let runs = expand(&plan);
+    let (commit, warning) = learner_commit()?;
+    println!("learner {}: commit {commit}", learner_bin().display());
+    if let Some(w) = warning {
+        eprintln!("warning: {w}");
+    }
     let done = finished(&a.ledger)?;
     let mut todo = VecDeque::new();
     for run in runs.iter() {

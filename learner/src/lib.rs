@@ -13,6 +13,10 @@
 //! - [`service`]: the distributed learner: gRPC service, ingest, pacing, weight broadcast.
 //! - [`shm`]: its iceoryx2 shared-memory transport.
 
+/// The commit this crate was built from (`learner/build.rs`): 12 hex digits, `+dirty` when its
+/// sources differed from it, or `unknown` outside a git checkout.
+pub const BUILD_COMMIT: &str = env!("AWET_BUILD_COMMIT");
+
 pub mod adam;
 pub mod agent;
 pub mod awet;

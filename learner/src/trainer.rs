@@ -56,6 +56,8 @@ pub struct Report {
     /// Kept episodes at the first evaluation that reached the final success rate's level of
     /// 95% (None if none did).
     pub first_episode_at_95: Option<usize>,
+    /// The commit the learner was built from ([`crate::BUILD_COMMIT`]).
+    pub commit: &'static str,
 }
 
 impl Report {
@@ -78,6 +80,7 @@ impl Report {
             offline_seconds: 0.0,
             wall_seconds: 0.0,
             first_episode_at_95: None,
+            commit: crate::BUILD_COMMIT,
         }
     }
 }

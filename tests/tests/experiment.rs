@@ -38,7 +38,15 @@ fn a_plan_runs_once_and_resumes_from_its_ledger() {
     seeds.sort_unstable();
     assert_eq!(seeds, [0, 1]);
     assert_ne!(records[0]["hash"], records[1]["hash"]);
+    // Each record names the commit the learner was built from, as `learner --version` does.
+    let version = Command::new(bin("learner")).arg("--version").output().expect("learner --version");
+    let version = String::from_utf8_lossy(&version.stdout).into_owned();
+    let commit = version.split("(commit ").nth(1).and_then(|t| t.strip_suffix(")\n")).unwrap_or_else(|| panic!("no commit in {version:?}"));
+    let rev = commit.strip_suffix("+dirty").unwrap_or(commit);
+    assert!(commit == "unknown" || (rev.len() == 12 && rev.chars().all(|c| c.is_ascii_hexdigit())), "{version:?}");
+    assert!(out.contains(&format!("commit {commit}")), "{out}");
     for r in &records {
+        assert_eq!(r["commit"], commit, "{r}");
         assert_eq!(r["episodes"], 2, "{r}");
         let s = r["success_rate"].as_f64().expect("success_rate");
         assert!((0.0..=1.0).contains(&s), "{r}");

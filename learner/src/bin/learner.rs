@@ -13,7 +13,7 @@ use clap::Parser;
 
 /// Train AWET (or plain TD3) on one task: the environment in process, or served to actors.
 #[derive(Debug, Parser)]
-#[command(name = "learner", version)]
+#[command(name = "learner", version = concat!(env!("CARGO_PKG_VERSION"), " (commit ", env!("AWET_BUILD_COMMIT"), ")"))]
 struct Cli {
     /// The TOML config (see deploy/configs/).
     #[arg(long)]
