@@ -207,6 +207,14 @@ fn actor_loss_share(actor: &Actor, c1: &Critic, c2: Option<&Critic>, x: &ActorRo
     awet_actor_loss(c1, c2, x.s_a.clone(), mu_a, e, (x.n_a, x.n_e), aw, preset)
 }
 
+/// `min(Q_φ1(s, a), Q_φ2(s, a))` with the twin `c2`, `Q_φ1(s, a)` without (DDPG).
+fn q_min(c1: &Critic, c2: Option<&Critic>, s: Tensor<2>, a: Tensor<2>) -> Tensor<2> {
+    match c2 {
+        Some(c2) => c1.forward(s.clone(), a.clone()).min_pair(c2.forward(s, a)),
+        None => c1.forward(s, a),
+    }
+}
+
 /// B_E's rows as an AWET actor loss reads them: states `s` and actions `a`, and the policy's
 /// actions on `s`: `q`, the one the critics judge, and `bc`, the one compared with `a` (both
 /// μθ(s) for TD3 and DDPG; SAC's sampled action and its mean action).
@@ -228,12 +236,8 @@ fn awet_actor_loss(c1: &Critic, c2: Option<&Critic>, s_a: Tensor<2>, mu_a: Tenso
     let (rows_a, rows_e) = (n_a as f64, n_e as f64);
     match preset {
         Preset::Paper => {
-            let q_min = |s: Tensor<2>, a: Tensor<2>| match c2 {
-                Some(c2) => c1.forward(s.clone(), a.clone()).min_pair(c2.forward(s, a)),
-                None => c1.forward(s, a),
-            };
-            let l_qa = q_min(s_a, mu_a).sum().div_scalar(rows_a);
-            let l_qe = q_min(e.s, e.q).sum().div_scalar(rows_e);
+            let l_qa = q_min(c1, c2, s_a, mu_a).sum().div_scalar(rows_a);
+            let l_qe = q_min(c1, c2, e.s, e.q).sum().div_scalar(rows_e);
             let l_bc = sq_err.sum().div_scalar(rows_e);
             awet::actor_loss_paper(l_qa, l_qe, l_bc, aw.c_l)
         }
@@ -442,8 +446,7 @@ impl Agent {
 
     /// `min_i Q_φi(s, a)` for TD3, `Q_φ1(s, a)` for DDPG.
     fn q_min(&self, s: Tensor<2>, a: Tensor<2>) -> Tensor<2> {
-        let q1 = self.critic1.forward(s.clone(), a.clone());
-        if self.twin() { q1.min_pair(self.critic2.forward(s, a)) } else { q1 }
+        q_min(&self.critic1, self.twin().then_some(&self.critic2), s, a)
     }
 
     /// Freezes the critics for an actor step, returning the trainable ones for [`Self::thaw`]:
