@@ -3,17 +3,17 @@
 
 use burn::tensor::Tensor;
 
-/// Monte-Carlo returns of one episode, backwards (eq. 1).
+/// Monte-Carlo returns of one episode, backwards (eq. 1); `after` is the return after its last
+/// step (eq. 1: 0, so that `Q_E = r` there).
 ///
 /// ```text
 /// Q_E(s_t, a_t) = r_t + γ (1 − d_t) Q_E(s_{t+1}, a_{t+1}),    Q_E = r at the last step     (1)
 /// ```
-pub fn mc_returns(rewards: &[f64], dones: &[bool], gamma: f64) -> Vec<f64> {
+pub fn mc_returns(rewards: &[f64], dones: &[bool], gamma: f64, after: f64) -> Vec<f64> {
     let mut q = vec![0.0; rewards.len()];
-    let mut next = 0.0;
+    let mut next = after;
     for t in (0..rewards.len()).rev() {
-        let last = t + 1 == rewards.len();
-        q[t] = if last { rewards[t] } else { rewards[t] + gamma * (1.0 - dones[t] as u8 as f64) * next };
+        q[t] = rewards[t] + gamma * (1.0 - dones[t] as u8 as f64) * next;
         next = q[t];
     }
     q
@@ -299,8 +299,14 @@ mod tests {
     /// middle step's return −4; a `done` stops the bootstrap.
     #[test]
     fn monte_carlo_returns() {
-        assert_eq!(mc_returns(&[-1.0, -2.0, -4.0], &[false; 3], 0.5), vec![-3.0, -4.0, -4.0]);
-        assert_eq!(mc_returns(&[-1.0, -2.0, -4.0], &[false, true, false], 0.5), vec![-2.0, -2.0, -4.0]);
+        assert_eq!(mc_returns(&[-1.0, -2.0, -4.0], &[false; 3], 0.5, 0.0), vec![-3.0, -4.0, -4.0]);
+        // `online.q_e_tail = "hold"`: the last reward held forever, worth −4 / (1 − 0.5) = −8
+        // after the last step.
+        let hold = crate::config::QeTail::Hold.after(&[-1.0, -2.0, -4.0], 0.5);
+        assert_eq!(hold, -8.0);
+        assert_eq!(mc_returns(&[-1.0, -2.0, -4.0], &[false; 3], 0.5, hold), vec![-4.0, -6.0, -8.0]);
+        assert_eq!(crate::config::QeTail::Eq1.after(&[-1.0, -2.0, -4.0], 0.5), 0.0);
+        assert_eq!(mc_returns(&[-1.0, -2.0, -4.0], &[false, true, false], 0.5, 0.0), vec![-2.0, -2.0, -4.0]);
     }
 
     /// SAC's policy by hand: m = 0.5, σ = 0.5, ε = 1 give u = 1, a = tanh 1 and

@@ -7,6 +7,7 @@ use awet_common::rollout::Episode;
 use rand::Rng;
 
 use crate::awet::mc_returns;
+use crate::config::QeTail;
 
 /// A batch of transitions, row-major, reused between updates.
 #[derive(Debug, Clone, Default)]
@@ -133,8 +134,9 @@ pub struct ExpertBuffer {
 
 impl ExpertBuffer {
     /// Builds D_E from `count` episodes of `demos`, chosen at random with `rng` (not the first
-    /// `count`, which the reference code always takes), with Q_E by eq. 1.
-    pub fn new(demos: &DemoSet, count: usize, gamma: f64, rng: &mut impl Rng) -> Self {
+    /// `count`, which the reference code always takes), with Q_E by eq. 1 and `tail` after the
+    /// last step.
+    pub fn new(demos: &DemoSet, count: usize, gamma: f64, tail: QeTail, rng: &mut impl Rng) -> Self {
         let starts: Vec<usize> = demos
             .episode_lengths
             .iter()
@@ -161,7 +163,7 @@ impl ExpertBuffer {
             let (s, l) = (starts[e], demos.episode_lengths[e]);
             let rew = &demos.rewards[s..s + l];
             let done: Vec<bool> = demos.terminations[s..s + l].to_vec();
-            let q = mc_returns(rew, &done, gamma);
+            let q = mc_returns(rew, &done, gamma, tail.after(rew, gamma));
             store.obs.extend(demos.observations[s * od..(s + l) * od].iter().map(|&v| v as f32));
             store.next_obs.extend(demos.next_observations[s * od..(s + l) * od].iter().map(|&v| v as f32));
             store.act.extend(demos.actions[s * ad..(s + l) * ad].iter().map(|&v| v as f32));

@@ -118,6 +118,9 @@ pub struct OnlineConfig {
     /// SAC's initial entropy temperature α (tuned from there).
     pub sac_alpha: f64,
     pub time_limit: TimeLimit,
+    /// What follows an expert episode's last step in its returns Q_E (optional; `eq1`).
+    #[serde(default, skip_serializing_if = "QeTail::is_eq1")]
+    pub q_e_tail: QeTail,
 }
 
 impl OnlineConfig {
@@ -140,6 +143,32 @@ pub enum TimeLimit {
     /// and as the authors' code (Stable-Baselines3 1.0, which stores the time limit's `done`)
     /// trains.
     Terminal,
+}
+
+/// The return after an expert episode's last step, where eq. 1 stops.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum QeTail {
+    /// Nothing: `Q_E = r` at the last step (eq. 1), a return truncated at T.
+    #[default]
+    Eq1,
+    /// The last reward held forever, `r_T / (1 − γ)` (the expert stays where it ended): the
+    /// infinite-horizon return that `time_limit = "bootstrap"` trains D_A's critics toward.
+    Hold,
+}
+
+impl QeTail {
+    fn is_eq1(&self) -> bool {
+        *self == QeTail::Eq1
+    }
+
+    /// The return after the last step of an episode with these rewards.
+    pub fn after(self, rewards: &[f64], gamma: f64) -> f64 {
+        match (self, rewards.last()) {
+            (QeTail::Hold, Some(&r)) => r / (1.0 - gamma),
+            _ => 0.0,
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -259,6 +288,7 @@ impl Config {
         check(on.buffer_size > 0, "online.buffer_size", "positive", on.buffer_size)?;
         check(on.batch_size > 0 && on.batch_size <= on.buffer_size, "online.batch_size", "between 1 and online.buffer_size", on.batch_size)?;
         check(on.gamma > 0.0 && on.gamma <= 1.0, "online.gamma", "in (0, 1]", on.gamma)?;
+        check(on.q_e_tail == QeTail::Eq1 || on.gamma < 1.0, "online.gamma", "under 1 with online.q_e_tail = \"hold\"", on.gamma)?;
         check(on.tau > 0.0 && on.tau <= 1.0, "online.tau", "in (0, 1]", on.tau)?;
         check(on.policy_delay >= 1, "online.policy_delay", ">= 1", on.policy_delay)?;
         check(on.target_noise >= 0.0, "online.target_noise", ">= 0", on.target_noise)?;
@@ -376,6 +406,10 @@ mod tests {
         assert!(e.contains("unknown variant `truncate`") && e.contains("online.time_limit"), "{e}");
         let e = load_with(&["online.sac_alpha=-1"]).err().unwrap_or_default();
         assert!(e.ends_with("online.sac_alpha must be positive, got -1"), "{e}");
+        let c = load_with(&["online.q_e_tail=\"hold\""]).expect("valid");
+        assert_eq!(c.online.q_e_tail, QeTail::Hold);
+        let e = load_with(&["online.q_e_tail=\"hold\"", "online.gamma=1.0"]).err().unwrap_or_default();
+        assert!(e.ends_with("online.gamma must be under 1 with online.q_e_tail = \"hold\", got 1"), "{e}");
     }
 
     /// An unknown field in the file is an error that names it.

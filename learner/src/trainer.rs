@@ -182,7 +182,7 @@ pub fn offline_stage(
     let set = load_or_record_demos(cfg, log)?;
     let half = cfg.online.episode_steps / 2;
     let obs_dim = set.obs_dim;
-    let d_e = ExpertBuffer::new(&set, cfg.demos.count, cfg.online.gamma, rng);
+    let d_e = ExpertBuffer::new(&set, cfg.demos.count, cfg.online.gamma, cfg.online.q_e_tail, rng);
     scale_inputs(cfg, agent, &d_e, log);
     let prefixes: Vec<Seq<'_>> = d_e.episodes.iter().map(|e| Seq::new(&e[..half * obs_dim], obs_dim)).collect();
     let s = s_th(&prefixes, cfg.awet.s_th, cfg.dtw_band());
@@ -223,7 +223,7 @@ fn rlfd_offline_stage(cfg: &Config, agent: &mut Agent, rng: &mut ChaCha8Rng, log
         return Ok(Offline::default());
     }
     let set = load_or_record_demos(cfg, log)?;
-    let d_e = ExpertBuffer::new(&set, cfg.demos.count, cfg.online.gamma, rng);
+    let d_e = ExpertBuffer::new(&set, cfg.demos.count, cfg.online.gamma, cfg.online.q_e_tail, rng);
     scale_inputs(cfg, agent, &d_e, log);
     log(&format!("D_E: {} transitions from {} demos in the replay buffer", d_e.len(), cfg.demos.count));
     let t0 = Instant::now();
