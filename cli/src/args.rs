@@ -105,9 +105,13 @@ pub struct RecordArgs {
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Standard deviation of Gaussian noise added to the expert's executed actions (normalized
-    /// scale, ≥ 0); the noisy actions are the ones stored. 0 records the expert unperturbed.
+    /// scale, ≥ 0); --labels says which action is stored. 0 records the expert unperturbed.
     #[arg(long, default_value_t = 0.0, value_parser = noise_sigma)]
     pub noise: f64,
+    /// With --noise, the action stored for each step: executed (the noisy one the task received)
+    /// or clean (the expert's own on that state, DART's labels).
+    #[arg(long, value_enum, default_value_t = awet_common::demos::Labels::Executed)]
+    pub labels: awet_common::demos::Labels,
 }
 
 fn noise_sigma(s: &str) -> Result<f64, String> {

@@ -92,7 +92,7 @@ pub fn record(a: RecordArgs) -> Result<(), Failure> {
     );
     bar.set_message(format!("recording {} demos", a.task));
     let mut tried = 0;
-    let set = demos::record(&mut env, expert.as_mut(), a.episodes as usize, a.seed, a.noise, |kept, attempts| {
+    let set = demos::record(&mut env, expert.as_mut(), a.episodes as usize, a.seed, a.noise, a.labels, |kept, attempts| {
         bar.set_position(kept as u64);
         tried = attempts;
     })

@@ -258,19 +258,32 @@ pub fn check_noise(noise: f64) -> Result<(), String> {
     if noise.is_finite() && noise >= 0.0 { Ok(()) } else { Err(format!("{noise} is not a finite number ≥ 0")) }
 }
 
+/// The action a recording with noise stores for each step.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum Labels {
+    /// The executed (noisy) action: each stored transition is what happened.
+    #[default]
+    Executed,
+    /// The expert's own action on the visited state (DART's labels, Laskey et al. 2017); the
+    /// stored next state and reward are still those the executed action produced.
+    Clean,
+}
+
 /// Records `episodes` successful demonstrations of [`TRAIN_EPISODE_STEPS`] steps with `expert`,
 /// trying episode seeds from `seed`'s demo stream in order and keeping only the episodes that
 /// meet the §7 success rule. `progress(kept, attempts)` is called after every attempt.
 ///
 /// `noise` > 0 perturbs the executed actions by `N(0, noise)` on the normalized scale (seeded by
-/// the episode seed) and stores the executed ones, so the demonstrations also show the expert
-/// correcting small deviations (DART, Laskey et al. 2017); 0 records the expert as it is.
+/// the episode seed), so the demonstrations also show the expert correcting small deviations
+/// (DART, Laskey et al. 2017), and stores the action `labels` names; 0 records the expert as it
+/// is.
 pub fn record(
     env: &mut AnyEnv,
     expert: &mut dyn Policy,
     episodes: usize,
     seed: u64,
     noise: f64,
+    labels: Labels,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<DemoSet, RecordError> {
     use rand::SeedableRng;
@@ -280,6 +293,7 @@ pub fn record(
     let mut set = DemoSet::empty(env);
     let spec = env.spec().clone();
     let (mut normalized, mut action) = (vec![0.0; spec.act_dim()], vec![0.0; spec.act_dim()]);
+    let mut label = vec![0.0; spec.act_dim()];
     let mut ep = DemoSet::empty(env);
     let mut attempts = 0;
     while set.episodes() < episodes {
@@ -300,6 +314,7 @@ pub fn record(
         for _ in 0..TRAIN_EPISODE_STEPS {
             ep.observations.extend_from_slice(env.observation());
             expert.act(env, &mut normalized);
+            label.iter_mut().zip(&normalized).for_each(|(l, a)| *l = a.clamp(-1.0, 1.0));
             if noise > 0.0 {
                 normalized.iter_mut().for_each(|a| *a = a.clamp(-1.0, 1.0));
                 crate::rollout::add_noise(&mut normalized, Some(&gauss), &mut rng);
@@ -309,8 +324,10 @@ pub fn record(
                 ok = false;
                 break;
             };
-            // Store the action the env received, normalized (the expert's may exceed [-1, 1]).
-            ep.actions.extend(normalized.iter().map(|a| a.clamp(-1.0, 1.0)));
+            // Store the action the env received, normalized (the expert's may exceed [-1, 1]), or
+            // the expert's own.
+            let stored = if labels == Labels::Clean { &label } else { &normalized };
+            ep.actions.extend(stored.iter().map(|a| a.clamp(-1.0, 1.0)));
             ep.rewards.push(out.reward);
             ep.next_observations.extend_from_slice(env.observation());
             distances.push(out.distance);

@@ -129,7 +129,7 @@ pub fn load_or_record_demos(cfg: &Config, log: &mut dyn FnMut(&str)) -> Result<D
     if !path.exists() {
         log(&format!("{} is missing: recording {} demos with the scripted expert", path.display(), cfg.demos.count));
         let mut env = AnyEnv::new(cfg.task)?;
-        let set = demos::record(&mut env, expert_for(cfg.task).as_mut(), cfg.demos.count, cfg.seed, 0.0, |_, _| {})?;
+        let set = demos::record(&mut env, expert_for(cfg.task).as_mut(), cfg.demos.count, cfg.seed, 0.0, demos::Labels::Executed, |_, _| {})?;
         set.save(path)?;
     }
     let set = DemoSet::load(path, Some(cfg.task))?;

@@ -4,14 +4,14 @@
 use std::path::Path;
 use std::process::Command;
 
-use awet_common::demos::{record, DemoSet};
+use awet_common::demos::{record, DemoSet, Labels};
 use awet_common::experts::expert_for;
 use awet_common::tasks::{AnyEnv, TaskName};
 use awet_tests::test_python;
 
 fn recorded(task: TaskName, n: usize) -> DemoSet {
     let mut env = AnyEnv::new(task).expect("make the task");
-    record(&mut env, expert_for(task).as_mut(), n, 3, 0.0, |_, _| {}).expect("record")
+    record(&mut env, expert_for(task).as_mut(), n, 3, 0.0, Labels::Executed, |_, _| {}).expect("record")
 }
 
 /// Files round-trip exactly, and numpy reads the same arrays with its own loader.
@@ -100,15 +100,15 @@ fn bad_files_are_refused_with_the_reason() {
 }
 
 /// Recording with action noise is seeded (the same file twice), stores the executed actions
-/// (each step's stored action differs from the unperturbed expert's on the same state), and
-/// keeps only successful episodes.
+/// (each step's stored action differs from the unperturbed expert's on the same state) or, with
+/// clean labels, the expert's own on the same noisy states, and keeps only successful episodes.
 #[test]
-fn noisy_recording_is_seeded_and_stores_executed_actions() {
-    let noisy = |noise: f64| {
+fn noisy_recording_is_seeded_and_stores_the_labels_asked_for() {
+    let noisy = |noise: f64, labels: Labels| {
         let mut env = AnyEnv::new(TaskName::Reacher).expect("make the task");
-        record(&mut env, expert_for(TaskName::Reacher).as_mut(), 3, 3, noise, |_, _| {}).expect("record")
+        record(&mut env, expert_for(TaskName::Reacher).as_mut(), 3, 3, noise, labels, |_, _| {}).expect("record")
     };
-    let (a, b, clean) = (noisy(0.1), noisy(0.1), noisy(0.0));
+    let (a, b, clean) = (noisy(0.1, Labels::Executed), noisy(0.1, Labels::Executed), noisy(0.0, Labels::Executed));
     assert_eq!(a, b);
     assert_eq!(a.episodes(), 3);
     // An episode seed kept in both: the same first state, a different first action.
@@ -119,6 +119,12 @@ fn noisy_recording_is_seeded_and_stores_executed_actions() {
     assert_eq!(a.observations[obs(i)], clean.observations[obs(j)]);
     assert!(a.actions[act(i)] != clean.actions[act(j)], "{:?} vs {:?}", &a.actions[act(i)], &clean.actions[act(j)]);
     assert!(a.actions.iter().all(|x| (-1.0..=1.0).contains(x)));
+    // DART's labels: the same noisy states, each labelled with the expert's own action there
+    // (the first, on the shared first state, is the unperturbed expert's).
+    let dart = noisy(0.1, Labels::Clean);
+    assert_eq!((&dart.observations, &dart.next_observations, &dart.rewards), (&a.observations, &a.next_observations, &a.rewards));
+    assert_eq!(dart.actions[act(i)], clean.actions[act(j)]);
+    assert!(dart.actions != a.actions);
     let mut env = AnyEnv::new(TaskName::Reacher).expect("make the task");
-    assert!(record(&mut env, expert_for(TaskName::Reacher).as_mut(), 1, 3, f64::NAN, |_, _| {}).is_err());
+    assert!(record(&mut env, expert_for(TaskName::Reacher).as_mut(), 1, 3, f64::NAN, Labels::Executed, |_, _| {}).is_err());
 }
