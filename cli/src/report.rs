@@ -308,7 +308,6 @@ fn xml_escape(s: &str) -> String {
     s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
 }
 
-/// The report's Markdown; plots are written into `plots` and linked as `plots_link/TASK.svg`.
 /// The distinct values, sorted, joined by "; " ("none" when there are none).
 fn distinct<'a>(values: impl Iterator<Item = &'a str>) -> String {
     let mut v: Vec<&str> = values.collect();
@@ -317,6 +316,7 @@ fn distinct<'a>(values: impl Iterator<Item = &'a str>) -> String {
     if v.is_empty() { "none".to_owned() } else { v.join("; ") }
 }
 
+/// The report's Markdown; plots are written into `plots` and linked as `plots_link/TASK.svg`.
 fn render(ledger: &Path, records: &[Record], plots: Option<(&Path, &str)>) -> anyhow::Result<String> {
     let gs = groups(records);
     let mut md = String::new();

@@ -314,7 +314,7 @@ pub fn record(
         for _ in 0..TRAIN_EPISODE_STEPS {
             ep.observations.extend_from_slice(env.observation());
             expert.act(env, &mut normalized);
-            label.iter_mut().zip(&normalized).for_each(|(l, a)| *l = a.clamp(-1.0, 1.0));
+            label.copy_from_slice(&normalized);
             if noise > 0.0 {
                 normalized.iter_mut().for_each(|a| *a = a.clamp(-1.0, 1.0));
                 crate::rollout::add_noise(&mut normalized, Some(&gauss), &mut rng);
