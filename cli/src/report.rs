@@ -2,7 +2,10 @@
 //!
 //! Runs are grouped into settings by their ledger name without its `/seedN` suffix, and by
 //! task and budget; each run's agent (base, AWET or not, preset, ablation switches) is read
-//! from the `config.toml` of its run directory. The report has:
+//! from the `config.toml` of its run directory. A setting's row holds the runs of its newest
+//! config only: a run whose config (seed aside) differs from the earlier runs of its setting,
+//! as when a plan is rerun after a default changed, supersedes them, and the report counts
+//! what it left out. The report has:
 //!
 //! - Table I's analogue: success mean ± std over seeds (sample std), mean return and wall
 //!   time per setting, beside the paper's Table I row where the agent has one. Ablations and
@@ -132,7 +135,11 @@ struct Group<'a> {
     task: String,
     episodes: u64,
     agent: Option<Agent>,
+    /// The newest run's `config.toml` without its seed; `None` while no run directory was read.
+    config: Option<String>,
     runs: Vec<&'a Record>,
+    /// Older runs left out because the setting's config changed after them.
+    superseded: usize,
 }
 
 impl Group<'_> {
@@ -152,6 +159,18 @@ fn task_order(t: &str) -> usize {
     TASKS.iter().position(|x| *x == t).unwrap_or(TASKS.len())
 }
 
+/// A config with its seed taken out: the runs of one setting share it.
+fn without_seed(config: &toml::Value) -> String {
+    let mut c = config.clone();
+    if let Some(t) = c.as_table_mut() {
+        t.remove("seed");
+    }
+    c.to_string()
+}
+
+/// The ledger's runs by setting, in ledger (finishing) order: a run whose config differs from
+/// its setting's earlier runs (a plan rerun after a default changed, under the same names)
+/// supersedes them, so one row never mixes two configs.
 fn groups(records: &[Record]) -> Vec<Group<'_>> {
     let mut map: BTreeMap<(usize, String, u64, String), Group<'_>> = BTreeMap::new();
     for r in records {
@@ -161,7 +180,16 @@ fn groups(records: &[Record]) -> Vec<Group<'_>> {
         // cap of attempts with fewer kept episodes, and still belongs to its setting.
         let budget = config.as_ref().and_then(|v| v.get("online")?.get("episodes")?.as_integer()).and_then(|n| u64::try_from(n).ok()).unwrap_or(r.episodes);
         let key = (task_order(&r.task), r.task.clone(), budget, setting.clone());
-        let g = map.entry(key).or_insert_with(|| Group { setting, task: r.task.clone(), episodes: budget, agent: None, runs: Vec::new() });
+        let g = map.entry(key).or_insert_with(|| Group { setting, task: r.task.clone(), episodes: budget, agent: None, config: None, runs: Vec::new(), superseded: 0 });
+        let fingerprint = config.as_ref().map(without_seed);
+        if fingerprint.is_some() && g.config.is_some() && fingerprint != g.config {
+            g.superseded += g.runs.len();
+            g.runs.clear();
+            g.agent = None;
+        }
+        if fingerprint.is_some() {
+            g.config = fingerprint;
+        }
         if g.agent.is_none() {
             g.agent = config.as_ref().and_then(Agent::from_value);
             if let Some(a) = &mut g.agent {
@@ -170,8 +198,11 @@ fn groups(records: &[Record]) -> Vec<Group<'_>> {
                 a.ablations.extend(r.overrides.iter().filter(|o| !NAMED.iter().any(|k| o.split('=').next() == Some(k))).cloned());
             }
         }
-        // A rerun of the same seed (a changed config under an old name) keeps the newest.
-        g.runs.retain(|x| x.seed != r.seed);
+        // A rerun of the same seed under the same config keeps the newest.
+        if let Some(i) = g.runs.iter().position(|x| x.seed == r.seed) {
+            g.runs.remove(i);
+            g.superseded += 1;
+        }
         g.runs.push(r);
     }
     let mut out: Vec<Group<'_>> = map.into_values().collect();
@@ -347,6 +378,14 @@ fn render(ledger: &Path, records: &[Record], plots: Option<(&Path, &str)>) -> an
         let paper = g.agent.as_ref().and_then(|a| a.paper(&g.task)).unwrap_or("–");
         let _ = writeln!(md, "| {} | {} | {} | {} | {} | {success} | {ret:.2} | {paper} |", g.task, g.setting, g.label(), g.episodes, seeds.join(", "));
     }
+    let superseded: Vec<String> = gs.iter().filter(|g| g.superseded > 0).map(|g| format!("{} {} ({} episodes): {}", g.task, g.setting, g.episodes, g.superseded)).collect();
+    if !superseded.is_empty() {
+        let _ = writeln!(
+            md,
+            "\nOlder runs left out, superseded by a later run of the same setting and seed or by a later run whose config (seed aside) differs: {}.",
+            superseded.join("; ")
+        );
+    }
     let _ = writeln!(md, "\n### Paired Wilcoxon signed-rank tests\n");
     let _ = writeln!(md, "Between settings of one task and budget, over the seeds both ran; with n pairs the smallest possible two-sided p is 2/2ⁿ (0.25 for 3 seeds), so 3 seeds cannot show significance at 0.05.\n");
     let _ = writeln!(md, "| task | episodes | A | B | seeds | mean A − B (points) | W+ | p |");
@@ -468,6 +507,36 @@ mod tests {
         assert_eq!(wilcoxon(&[-1.0, -2.0]).map(|w| format!("{}", w.0)).as_deref(), Some("0"), "no positive pair: W+ is 0, not -0");
     }
 
+    /// A ledger record of a run whose directory under `dir` holds `config` and a two-point
+    /// `eval.jsonl` ending at `rate`.
+    fn record(dir: &Path, name: &str, seed: u64, rate: f64, config: &str, episodes: u64, commit: &str) -> Record {
+        static RUNS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+        let run_dir = dir.join(format!("{name}-{seed}-{}", RUNS.fetch_add(1, std::sync::atomic::Ordering::Relaxed)));
+        std::fs::create_dir_all(&run_dir).expect("mkdir");
+        std::fs::write(run_dir.join("config.toml"), format!("seed = {seed}\n{config}")).expect("config");
+        std::fs::write(run_dir.join("eval.jsonl"), format!("{{\"episodes_kept\":0,\"success_rate\":0.0}}\n{{\"episodes_kept\":10,\"success_rate\":{rate}}}\n")).expect("eval");
+        let awet = !config.contains("enabled = false");
+        Record {
+            hash: format!("{name}{seed}"),
+            name: format!("{name}/seed{seed}"),
+            config: "c.toml".into(),
+            overrides: vec![format!("seed={seed}")],
+            seed,
+            task: "reacher".into(),
+            preset: "reference".into(),
+            awet,
+            episodes,
+            success_rate: rate,
+            mean_return: -2.0,
+            eval_episodes: 100,
+            wall_seconds: 50.0,
+            run_dir: run_dir.display().to_string(),
+            finished_at: 0,
+            machine: "test".into(),
+            commit: commit.into(),
+        }
+    }
+
     /// Two settings × two seeds through the whole report: rows with mean ± std, one paired
     /// test over the shared seeds, and a plot of the curves read from the run directories.
     #[test]
@@ -476,30 +545,10 @@ mod tests {
         let mut records = Vec::new();
         for (name, awet, rates) in [("r-awet", true, [0.9, 0.7]), ("r-td3", false, [0.5, 0.3])] {
             for (seed, rate) in rates.iter().enumerate() {
-                let run_dir = dir.path().join(format!("{name}-{seed}"));
-                std::fs::create_dir_all(&run_dir).expect("mkdir");
-                std::fs::write(run_dir.join("config.toml"), format!("algo = \"td3\"\npreset = \"reference\"\n[awet]\nenabled = {awet}\n[online]\nepisodes = 10\n")).expect("config");
-                std::fs::write(run_dir.join("eval.jsonl"), format!("{{\"episodes_kept\":0,\"success_rate\":0.0}}\n{{\"episodes_kept\":10,\"success_rate\":{rate}}}\n")).expect("eval");
-                records.push(Record {
-                    hash: format!("{name}{seed}"),
-                    name: format!("{name}/seed{seed}"),
-                    config: "c.toml".into(),
-                    overrides: vec![format!("seed={seed}")],
-                    seed: seed as u64,
-                    task: "reacher".into(),
-                    preset: "reference".into(),
-                    awet,
-                    // TD3's seed 1 stopped short of its budget (its attempts ran out).
-                    episodes: if !awet && seed == 1 { 7 } else { 10 },
-                    success_rate: *rate,
-                    mean_return: -2.0,
-                    eval_episodes: 100,
-                    wall_seconds: 50.0,
-                    run_dir: run_dir.display().to_string(),
-                    finished_at: 0,
-                    machine: "test".into(),
-                    commit: if seed == 0 { "0123456789ab".into() } else { String::new() },
-                });
+                let config = format!("algo = \"td3\"\npreset = \"reference\"\n[awet]\nenabled = {awet}\n[online]\nepisodes = 10\n");
+                // TD3's seed 1 stopped short of its budget (its attempts ran out).
+                let episodes = if !awet && seed == 1 { 7 } else { 10 };
+                records.push(record(dir.path(), name, seed as u64, *rate, &config, episodes, if seed == 0 { "0123456789ab" } else { "" }));
             }
         }
         let plots = dir.path().join("plots");
@@ -508,12 +557,32 @@ mod tests {
         assert!(md.contains("| reacher | r-td3 | TD3 | 10 | 0, 1 (stopped at 7 kept) | 40.0 ± 14.1% |"), "{md}");
         assert!(md.contains("| reacher | r-awet | 10 | 50 ± 0 s | 500 s |"), "{md}");
         assert!(md.contains("Machines: test. Learner commits: 0123456789ab; not recorded."), "{md}");
+        assert!(!md.contains("Older runs left out"), "{md}");
         // One run has no spread to show.
         assert_eq!((spread(&[15.0], 1, "%").as_str(), spread(&[90.0, 70.0], 1, "%").as_str()), ("15.0% (one seed)", "80.0 ± 14.1%"));
         assert!(md.contains("| reacher | 10 | r-awet | r-td3 | 2 | +40.0 | 3 | 0.500 |"), "{md}");
         let svg = std::fs::read_to_string(plots.join("reacher.svg")).expect("plot");
         assert_eq!(svg.matches("<polyline").count(), 2);
         assert!(md.contains("![reacher](plots/reacher.svg)"));
+    }
+
+    /// A plan rerun after a config default changed, under the same setting names: the row
+    /// holds only the runs of the newest config, never a mix, and says what it left out.
+    #[test]
+    fn a_changed_config_supersedes_older_runs() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let old = "algo = \"td3\"\npreset = \"paper\"\n[offline]\nlambda1 = 0.005\n[online]\nepisodes = 10\n";
+        let new = "algo = \"td3\"\npreset = \"paper\"\n[offline]\nlambda1 = 0.0\n[online]\nepisodes = 10\n";
+        let records = vec![
+            record(dir.path(), "r", 0, 0.5, old, 10, ""),
+            record(dir.path(), "r", 1, 0.7, old, 10, ""),
+            record(dir.path(), "r", 2, 0.6, old, 10, ""),
+            record(dir.path(), "r", 0, 0.9, new, 10, ""),
+            record(dir.path(), "r", 1, 1.0, new, 10, ""),
+        ];
+        let md = render(Path::new("ledger.jsonl"), &records, None).expect("render");
+        assert!(md.contains("| reacher | r | AWET-TD3 (paper) | 10 | 0, 1 | 95.0 ± 7.1% |"), "{md}");
+        assert!(md.contains("the same setting and seed or by a later run whose config (seed aside) differs: reacher r (10 episodes): 3."), "{md}");
     }
 
     #[test]
