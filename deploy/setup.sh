@@ -9,7 +9,28 @@ root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 dest="$root/third_party"
 stamp="$dest/.setup-complete-v1"
 
+# Our Pusher model (spec §6, "Pusher's object"): Gymnasium's pusher_v5.xml with one attribute
+# changed, the object's cylinder geom at density 12.73 (0.01 kg instead of 7.85 mg). Derived
+# from the wheel's file, and again whenever it is missing.
+derive_pusher() {
+  python3 - "$1/gymnasium/pusher_v5.xml" "$1/awet/pusher_v5_restored.xml" <<'PY'
+import pathlib, sys
+
+src, dst = pathlib.Path(sys.argv[1]), pathlib.Path(sys.argv[2])
+old = '<geom rgba="1 1 1 1" type="cylinder" size="0.05 0.05 0.05" density="0.01" contype="1" conaffinity="0"/>'
+new = old.replace('density="0.01"', 'density="12.73"')
+text = src.read_text()
+if text.count(old) != 1:
+    sys.exit(f"deploy/setup.sh: {src} does not hold the object's cylinder geom exactly once")
+dst.parent.mkdir(parents=True, exist_ok=True)
+tmp = dst.with_suffix(".partial")
+tmp.write_text(text.replace(old, new))
+tmp.rename(dst)
+PY
+}
+
 if [[ -f "$stamp" ]]; then
+  [[ -f "$dest/assets/awet/pusher_v5_restored.xml" ]] || derive_pusher "$dest/assets"
   exit 0
 fi
 
@@ -69,6 +90,7 @@ extract("gymnasium_robotics-1.4.2-*.whl", "gymnasium_robotics/envs/assets/stls/f
 extract("gymnasium_robotics-1.4.2-*.whl", "gymnasium_robotics/envs/assets/textures/", out / "assets/textures")
 PY
 ln -s libmujoco.so.3.17.0 "$dest.partial/mujoco/lib/libmujoco.so"
+derive_pusher "$dest.partial/assets"
 rm -rf "$dest"
 mv "$dest.partial" "$dest"
 touch "$stamp"

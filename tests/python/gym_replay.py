@@ -1,6 +1,6 @@
 """Replays exact states and actions in Gymnasium's own environments.
 
-Reads {"task": T, "cases": [{"state": {...}, "actions": [[...], ...]}, ...]} on stdin and prints
+Reads {"task": T, ["xml_file": F,] "cases": [{"state": {...}, "actions": [[...], ...]}, ...]} on stdin and prints
 one JSON list per case: the observation after the state is set, then after every action.
 """
 import json
@@ -87,7 +87,9 @@ def main():
 
         patch_robotics_joint_helpers()
         gym.register_envs(gymnasium_robotics)
-    env = gym.make(IDS[task]).unwrapped
+    # Our Pusher runs on our model file (the object's mass restored, spec §6).
+    kwargs = {"xml_file": request["xml_file"]} if "xml_file" in request else {}
+    env = gym.make(IDS[task], **kwargs).unwrapped
     env.reset(seed=0)
     out = []
     for case in request["cases"]:

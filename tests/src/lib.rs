@@ -36,10 +36,15 @@ pub struct Case {
 
 /// Gymnasium's observations for every case: the one after the state is set, then one per action.
 pub fn gymnasium_replay(task: TaskName, cases: &[Case]) -> Vec<Vec<Vec<f64>>> {
-    let request = serde_json::json!({
+    let mut request = serde_json::json!({
         "task": task.as_str(),
         "cases": cases.iter().map(|c| serde_json::json!({"state": c.state, "actions": c.actions})).collect::<Vec<_>>(),
     });
+    // Our Pusher is Gymnasium's on our model file (spec §6): `gym.make("Pusher-v5", xml_file=…)`.
+    if task == TaskName::Pusher {
+        let xml = awet_common::tasks::assets_dir().join(awet_common::tasks::PUSHER_MODEL_FILE);
+        request["xml_file"] = serde_json::Value::String(xml.canonicalize().unwrap_or(xml).display().to_string());
+    }
     serde_json::from_value(python_json("tests/python/gym_replay.py", &request)).expect("Gymnasium replay output")
 }
 

@@ -14,6 +14,22 @@ fn recorded(task: TaskName, n: usize) -> DemoSet {
     record(&mut env, expert_for(task).as_mut(), n, 3, 0.0, Labels::Executed, |_, _| {}).expect("record")
 }
 
+/// Pusher, on the restored model (spec §6), records successful 50-step demonstrations: each one's
+/// mean distance over its last 10 steps is within 0.08 (rewards are −distance).
+#[test]
+fn pusher_records_successful_demonstrations() {
+    let mut attempts = 0;
+    let mut env = AnyEnv::new(TaskName::Pusher).expect("make the task");
+    let set = record(&mut env, expert_for(TaskName::Pusher).as_mut(), 10, 0, 0.0, Labels::Executed, |_, a| attempts = a)
+        .expect("record 10 Pusher demonstrations");
+    assert_eq!((set.episodes(), set.steps()), (10, 500));
+    for (k, episode) in set.rewards.chunks(50).enumerate() {
+        let mean: f64 = episode[40..].iter().map(|r| -r).sum::<f64>() / 10.0;
+        assert!(mean <= 0.08, "demonstration {k}: mean distance over the last 10 steps {mean}");
+    }
+    eprintln!("pusher: 10 demonstrations in {attempts} attempts");
+}
+
 /// Files round-trip exactly, and numpy reads the same arrays with its own loader.
 #[test]
 fn recorded_files_load_back_and_numpy_reads_them() {

@@ -33,6 +33,13 @@ fn fetch_reach_expert_floor() {
     assert!(s >= 0.99, "{s}");
 }
 
+/// Pusher expert, on the restored model (spec §6): at least 85% over 100 episodes.
+#[test]
+fn pusher_expert_floor() {
+    let s = success(TaskName::Pusher);
+    assert!(s >= 0.85, "{s}");
+}
+
 /// A blown-up state is an error for the episode, never a NaN observation or a crash.
 #[test]
 fn instability_is_an_error() {

@@ -62,10 +62,33 @@ fn reacher_matches_gymnasium() {
     check(TaskName::Reacher);
 }
 
-/// Pusher matches `Pusher-v5`.
+/// Pusher matches `gym.make("Pusher-v5", xml_file=<our model file>)`.
 #[test]
 fn pusher_matches_gymnasium() {
     check(TaskName::Pusher);
+}
+
+/// Our Pusher model is the wheel's `pusher_v5.xml` with one attribute changed (spec §6): the
+/// object's cylinder geom at `density="12.73"`. Every other line, and every other attribute of
+/// that line, is the wheel's.
+#[test]
+fn pusher_model_differs_in_the_object_density_alone() {
+    let dir = awet_common::tasks::assets_dir();
+    let read = |rel: &str| {
+        std::fs::read_to_string(dir.join(rel)).unwrap_or_else(|e| panic!("read {rel} (run deploy/setup.sh): {e}"))
+    };
+    let (theirs, ours) = (read("gymnasium/pusher_v5.xml"), read(awet_common::tasks::PUSHER_MODEL_FILE));
+    let (theirs, ours): (Vec<&str>, Vec<&str>) = (theirs.lines().collect(), ours.lines().collect());
+    assert_eq!(theirs.len(), ours.len(), "line count");
+    let changed: Vec<usize> = (0..theirs.len()).filter(|&i| theirs[i] != ours[i]).collect();
+    assert_eq!(changed.len(), 1, "lines that differ: {changed:?}");
+    let (a, b) = (theirs[changed[0]], ours[changed[0]]);
+    // The object's cylinder, inside `<body name="object" ...>`, and nothing but its density.
+    let body = theirs[..changed[0]].iter().rev().find(|l| l.contains("<body")).expect("enclosing body");
+    assert!(body.contains(r#"name="object""#), "the changed line is in {body}");
+    assert!(a.contains(r#"type="cylinder""#), "{a}");
+    assert_eq!(a.replace(r#"density="0.01""#, r#"density="12.73""#), b, "only the density differs");
+    assert_ne!(a, b);
 }
 
 /// FetchReach matches `FetchReachDense-v4` (observation then desired goal).

@@ -2,20 +2,23 @@
 //! control.
 //!
 //! The arm's only parts that touch the object are the three capsules of its U-shaped claw (the
-//! `tips_arm` body: a bar at local x = 0 and two prongs along +x at y = ±0.1). Contacts with the
-//! very light object (7.9 mg) are soft — MuJoCo regularizes them by the object's inverse
-//! weight — so it can be pushed at about 5 cm/s at most (`tests/python/pusher_push_speed.py`
-//! measures it). The expert presses with two contacts at once, holding the object in a corner of
-//! the U (bar and one prong), and wastes no time on the way there:
+//! `tips_arm` body: a bar at local x = 0 and two prongs along +x at y = ±0.1); the other links
+//! pass through it. The object (0.01 kg on the restored model, spec §6) slides on two damped
+//! joints and cannot tip. The expert cages it in the U and pushes it with a corner (bar and one
+//! prong):
 //!
 //! ```text
-//! hover:   U horizontal, turned for the push, pocket point 8 cm over the object
-//! descend: lower the claw around the object
+//! hover:   U level, turned for the push, pocket point 8 cm over the object
+//! descend: lower the claw around the object (from up to 10 cm off: near the arm's base the
+//!          point over the object is out of reach)
 //! push:    corner point ← object + lead · d̂,   d̂ = (goal − object) / ‖goal − object‖
+//! hold:    within 3 cm of the goal the claw stops where it is, until the object is 5 cm away
 //! ```
 //! and back to hover whenever the object leaves the claw. Each step the target pose is solved
-//! by damped least squares on the 6-row Jacobian with the joints clamped to their ranges, and
-//! tracked with `τ = M (ω² (q* − q) − 2ω q̇) + D q̇` (`D q̇` cancels the joints' damping).
+//! by damped least squares (position and tilt primary, the claw's pitch about its bar weighted
+//! less than its roll; the yaw pursued in their null space) with the joints clamped to their
+//! ranges, and tracked with `τ = M (ω² (q* − q) − 2ω q̇) + D q̇` (`D q̇` cancels the joints'
+//! damping).
 
 use mujoco_rs::prelude::*;
 use mujoco_rs::wrappers::mj_model::traits::ModelType;
@@ -33,15 +36,30 @@ const OMEGA: f64 = 12.0;
 const POCKET_CENTRE: [f64; 2] = [0.09, 0.0];
 const POCKET_CORNER: [f64; 2] = [0.07, 0.03];
 const HOVER_HEIGHT: f64 = 0.08;
+/// Planar distance (m) of the pocket from the point over the object at which the claw descends.
+const HOVER_REACHED: f64 = 0.10;
+/// Height (m) of the pocket over the object's centre at which the push starts: the claw's bar
+/// (radius 0.02) still meets the 0.1 m tall cylinder, which slides and cannot tip.
+const DESCENDED: f64 = 0.03;
 /// Least component of the push direction along the claw's x axis (toward its bar) to start.
-const MIN_BAR_COMPONENT: f64 = 0.15;
+const MIN_BAR_COMPONENT: f64 = 0.0;
 /// How far ahead of the object the corner is driven: the depth the contacts are pressed.
 const PUSH_LEAD: f64 = 0.07;
+/// Planar distance to the goal (m) within which the push direction is no longer re-aimed.
+const FREEZE_GAP: f64 = 0.05;
+/// Planar distance to the goal (m) within which the claw stops pushing and holds back, until the
+/// object is FREEZE_GAP away again.
+const HOLD_GAP: f64 = 0.03;
+/// How far (m) the holding claw's corner backs off the object's centre.
+const HOLD_BACK: f64 = 0.02;
 const IK_ITERATIONS: usize = 40;
 const IK_RESTART_ITERATIONS: usize = 150;
 const IK_DAMPING: f64 = 1e-2;
 /// Metres of position error worth one radian of tilt in the IK.
 const IK_TILT_WEIGHT: f64 = 0.1;
+/// The weight of the claw's pitch (about its bar) relative to its roll: the bar pushes and the
+/// prongs cage the object over a range of pitch, so reach is worth more than a level U.
+const IK_PITCH_FACTOR: f64 = 0.3;
 /// Step size of the yaw pursuit in the IK's null space.
 const IK_YAW_GAIN: f64 = 0.5;
 /// An IK residual below this (m) is taken as reached.
@@ -72,6 +90,10 @@ pub struct PusherExpert {
     phase: Phase,
     /// The prong the object is pressed against: +1 for the −y prong (push toward +y), −1 else.
     side: f64,
+    /// The push direction d̂ of the last step.
+    push_dir: Option<[f64; 3]>,
+    /// The object is at the goal: the claw holds back.
+    holding: bool,
     /// The last inverse-kinematics solution, the next one's warm start.
     last_target: Vec<f64>,
     /// A private copy of the model for the inverse kinematics.
@@ -96,6 +118,8 @@ impl Policy for PusherExpert {
     fn reset(&mut self, _seed: u64) {
         self.phase = Phase::Hover;
         self.side = 0.0;
+        self.push_dir = None;
+        self.holding = false;
         self.last_target.clear();
     }
 
@@ -110,7 +134,16 @@ impl Policy for PusherExpert {
 
         let to_goal = [goal[0] - object[0], goal[1] - object[1], 0.0];
         let gap = norm(to_goal);
-        let d = if gap > 1e-9 { scale(to_goal, 1.0 / gap) } else { [ax[0], ax[1], 0.0] };
+        // Near the goal d̂ turns with every millimetre the object moves: keep the last one there.
+        // Hold (hysteresis: from HOLD_GAP in, until the object is FREEZE_GAP away again).
+        let was_holding = self.holding;
+        self.holding = if self.holding { gap < FREEZE_GAP } else { gap < HOLD_GAP };
+        let d = match self.push_dir {
+            Some(d) if gap < FREEZE_GAP => d,
+            _ if gap > 1e-9 => scale(to_goal, 1.0 / gap),
+            _ => [ax[0], ax[1], 0.0],
+        };
+        self.push_dir = Some(d);
         // The claw's x axis that puts d̂ on the diagonal of the corner on `side`.
         let x_for = |side: f64| rotate_z(d, -side * std::f64::consts::FRAC_PI_4);
         let yaw_to = |x: [f64; 3]| cross(horizontal(ax), x)[2].atan2(dot(horizontal(ax), x));
@@ -125,12 +158,12 @@ impl Policy for PusherExpert {
         // component toward its bar.
         let (d_lx, d_ly) = (dot(d, ax), dot(d, ay));
         self.phase = match self.phase {
-            Phase::Hover if planar < 0.02 && d_lx > MIN_BAR_COMPONENT && centre[2] > object[2] + 0.06 => {
+            Phase::Hover if planar < HOVER_REACHED && d_lx > MIN_BAR_COMPONENT && centre[2] > object[2] + HOVER_HEIGHT - 0.02 => {
                 self.side = if d_ly >= 0.0 { 1.0 } else { -1.0 };
                 Phase::Descend
             }
-            Phase::Descend if planar > 0.05 => Phase::Hover,
-            Phase::Descend if (centre[2] - object[2]).abs() < 0.015 && caged => Phase::Push,
+            Phase::Descend if planar > HOVER_REACHED + 0.02 => Phase::Hover,
+            Phase::Descend if (centre[2] - object[2]).abs() < DESCENDED && caged => Phase::Push,
             Phase::Push if !caged => Phase::Hover,
             p => p,
         };
@@ -143,7 +176,8 @@ impl Policy for PusherExpert {
             Phase::Descend => Pose { point_local: POCKET_CENTRE, point: object, x_axis },
             Phase::Push => Pose {
                 point_local: [POCKET_CORNER[0], -self.side * POCKET_CORNER[1]],
-                point: add(object, scale(d, PUSH_LEAD.min(gap))),
+                // Holding, the claw backs off the object instead of pressing it on past the goal.
+                point: add(object, scale(d, if self.holding { -HOLD_BACK } else { PUSH_LEAD.min(gap) })),
                 x_axis,
             },
         };
@@ -155,7 +189,11 @@ impl Policy for PusherExpert {
         // from a few postures that reach the table and keep the best.
         let warm = if self.last_target.is_empty() { q.clone() } else { self.last_target.clone() };
         let mut best = solve_ik(scratch, env.tips_arm, &pose, &warm, IK_ITERATIONS);
-        if best.1 > IK_GOOD_ENOUGH {
+        if was_holding && self.holding && self.phase == Phase::Push {
+            // Holding: the claw stays where it came to rest (a target that follows the object
+            // would keep pressing it on past the goal).
+            best.0 = self.last_target.clone();
+        } else if best.1 > IK_GOOD_ENOUGH {
             for seed in IK_SEEDS {
                 let cand = solve_ik(scratch, env.tips_arm, &pose, &seed, IK_RESTART_ITERATIONS);
                 if cand.1 + 0.05 * cand.2 < best.1 + 0.05 * best.2 - 0.005 {
@@ -210,7 +248,12 @@ fn solve_ik(
         let tilt = cross(az, [0.0, 0.0, 1.0]);
         let yaw = cross(horizontal(ax), pose.x_axis)[2].atan2(dot(horizontal(ax), pose.x_axis));
         (pos_err, yaw_err) = (norm(e_pos), yaw.abs());
-        let e = [e_pos[0], e_pos[1], e_pos[2], tilt[0] * IK_TILT_WEIGHT, tilt[1] * IK_TILT_WEIGHT];
+        // The tilt split into roll (about the claw's horizontal x: tips the bar) and pitch (about
+        // the bar: lifts or lowers the prongs), the pitch weighted less.
+        let u_roll = horizontal(ax);
+        let u_pitch = [-u_roll[1], u_roll[0], 0.0];
+        let w = [IK_TILT_WEIGHT, IK_TILT_WEIGHT * IK_PITCH_FACTOR];
+        let e = [e_pos[0], e_pos[1], e_pos[2], dot(tilt, u_roll) * w[0], dot(tilt, u_pitch) * w[1]];
         let (jacp, jacr) = data.jac(true, true, &point, body);
         // Primary rows: position, then tilt (world x, y angular velocity); secondary: yaw.
         let mut j1 = [0.0; P * ARM_DOFS];
@@ -218,8 +261,8 @@ fn solve_ik(
             for r in 0..3 {
                 j1[r * ARM_DOFS + c] = jacp[r * nv + c];
             }
-            for r in 0..2 {
-                j1[(3 + r) * ARM_DOFS + c] = jacr[r * nv + c] * IK_TILT_WEIGHT;
+            for (r, u) in [u_roll, u_pitch].iter().enumerate() {
+                j1[(3 + r) * ARM_DOFS + c] = (u[0] * jacr[c] + u[1] * jacr[nv + c]) * w[r];
             }
         }
         let e_rot = [0.0, 0.0, yaw * IK_YAW_GAIN];

@@ -21,7 +21,7 @@ use serde::{Deserialize, Serialize};
 pub use assets::{assets_dir, AssetsError};
 pub use fetch_reach::FetchReach;
 pub use pendulum::{angle_normalize as pendulum_angle_normalize, Pendulum};
-pub use pusher::Pusher;
+pub use pusher::{Pusher, MODEL_FILE as PUSHER_MODEL_FILE};
 pub use reacher::Reacher;
 
 /// Length of a training episode and of a demonstration, in steps (spec §1, §6).

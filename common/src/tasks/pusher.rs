@@ -1,4 +1,11 @@
-//! Pusher: Gymnasium's `Pusher-v5` on `pusher_v5.xml`, frame skip 5 (spec §6).
+//! Pusher: Gymnasium's `Pusher-v5` on `pusher_v5.xml` with the object's mass restored, frame
+//! skip 5 (spec §6).
+//!
+//! The model is `awet/pusher_v5_restored.xml`, which `deploy/setup.sh` derives from the wheel's
+//! `pusher_v5.xml` by one change: the object's cylinder geom at `density="12.73"` (0.01 kg
+//! instead of 7.85 mg). MuJoCo ≥ 3 softens a contact by the bodies' inverse weight, computed from
+//! mass alone, so the shipped 7.85 mg object yields to the claw like foam and cannot be pushed to
+//! the goal in 50 steps; at 0.01 kg pushing matches MuJoCo 2.3.7 within 1% (spec §6).
 //!
 //! ```text
 //! obs = [q (7), q̇ (7), tips_arm, object, goal]      (23)
@@ -14,6 +21,9 @@ use rand::Rng;
 use super::sim::{dist3, Sim};
 use super::{check_action, reset_rng, Env, EnvError, EnvSpec, PhysState, StepOutcome, TaskName};
 
+/// Our Pusher model, under the assets folder.
+pub const MODEL_FILE: &str = "awet/pusher_v5_restored.xml";
+
 /// The 7-DoF arm pushing a cylinder to a goal.
 #[derive(Debug)]
 pub struct Pusher {
@@ -27,7 +37,7 @@ pub struct Pusher {
 
 impl Pusher {
     pub fn new() -> Result<Self, EnvError> {
-        let sim = Sim::load("gymnasium/pusher_v5.xml", 5, |_| {})?;
+        let sim = Sim::load(MODEL_FILE, 5, |_| {})?;
         let tips_arm = sim.id(MjtObjBase::mjOBJ_BODY, "tips_arm")?;
         let object = sim.id(MjtObjBase::mjOBJ_BODY, "object")?;
         let goal = sim.id(MjtObjBase::mjOBJ_BODY, "goal")?;
