@@ -41,7 +41,8 @@ const HOVER_REACHED: f64 = 0.10;
 /// Height (m) of the pocket over the object's centre at which the push starts: the claw's bar
 /// (radius 0.02) still meets the 0.1 m tall cylinder, which slides and cannot tip.
 const DESCENDED: f64 = 0.03;
-/// Least component of the push direction along the claw's x axis (toward its bar) to start.
+/// Least component of the push direction along the claw's x axis (toward its bar) to descend:
+/// 0 admits every push that does not point out of the U's open end (a prong pushes the rest).
 const MIN_BAR_COMPONENT: f64 = 0.0;
 /// How far ahead of the object the corner is driven: the depth the contacts are pressed.
 const PUSH_LEAD: f64 = 0.07;
@@ -134,10 +135,10 @@ impl Policy for PusherExpert {
 
         let to_goal = [goal[0] - object[0], goal[1] - object[1], 0.0];
         let gap = norm(to_goal);
-        // Near the goal d̂ turns with every millimetre the object moves: keep the last one there.
         // Hold (hysteresis: from HOLD_GAP in, until the object is FREEZE_GAP away again).
         let was_holding = self.holding;
         self.holding = if self.holding { gap < FREEZE_GAP } else { gap < HOLD_GAP };
+        // Near the goal d̂ turns with every millimetre the object moves: keep the last one there.
         let d = match self.push_dir {
             Some(d) if gap < FREEZE_GAP => d,
             _ if gap > 1e-9 => scale(to_goal, 1.0 / gap),
@@ -185,23 +186,25 @@ impl Policy for PusherExpert {
         let q: Vec<f64> = data.qpos()[..ARM_DOFS].to_vec();
         let scratch = self.scratch.get_or_insert_with(|| MjData::new(Box::new(data.model().clone())));
         scratch.qpos_mut().copy_from_slice(data.qpos());
-        // Warm start from the last solution; when that is stuck against a joint limit, restart
-        // from a few postures that reach the table and keep the best.
-        let warm = if self.last_target.is_empty() { q.clone() } else { self.last_target.clone() };
-        let mut best = solve_ik(scratch, env.tips_arm, &pose, &warm, IK_ITERATIONS);
-        if was_holding && self.holding && self.phase == Phase::Push {
+        let target = if was_holding && self.holding && self.phase == Phase::Push && !self.last_target.is_empty() {
             // Holding: the claw stays where it came to rest (a target that follows the object
             // would keep pressing it on past the goal).
-            best.0 = self.last_target.clone();
-        } else if best.1 > IK_GOOD_ENOUGH {
-            for seed in IK_SEEDS {
-                let cand = solve_ik(scratch, env.tips_arm, &pose, &seed, IK_RESTART_ITERATIONS);
-                if cand.1 + 0.05 * cand.2 < best.1 + 0.05 * best.2 - 0.005 {
-                    best = cand;
+            self.last_target.clone()
+        } else {
+            // Warm start from the last solution; when that is stuck against a joint limit,
+            // restart from a few postures that reach the table and keep the best.
+            let warm = if self.last_target.is_empty() { q.clone() } else { self.last_target.clone() };
+            let mut best = solve_ik(scratch, env.tips_arm, &pose, &warm, IK_ITERATIONS);
+            if best.1 > IK_GOOD_ENOUGH {
+                for seed in IK_SEEDS {
+                    let cand = solve_ik(scratch, env.tips_arm, &pose, &seed, IK_RESTART_ITERATIONS);
+                    if cand.1 + 0.05 * cand.2 < best.1 + 0.05 * best.2 - 0.005 {
+                        best = cand;
+                    }
                 }
             }
-        }
-        let (target, _, _) = best;
+            best.0
+        };
         self.last_target = target.clone();
 
         // Computed torque toward the IK solution, plus the joints' damping cancelled.
