@@ -4,7 +4,7 @@
 # actor processes, actor 0 over shared memory (iceoryx2) and actor 1 over gRPC — trains AWET,
 # shows progress (the learner's log and `awet status` every 30 s), and ends with the evaluation
 # table and the run directory.
-#   bash deploy/main.sh [TASK]        TASK: pendulum (default), reacher, fetch_reach
+#   bash deploy/main.sh [TASK]        TASK: pendulum (default), reacher, pusher, fetch_reach
 #   EPISODES=N                        the episode budget (default 100)
 #   LISTEN=127.0.0.1:PORT             the learner's address (default 127.0.0.1:50051)
 set -euo pipefail
