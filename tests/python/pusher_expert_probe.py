@@ -13,7 +13,7 @@ object), hold still within STOP of the goal.
 
 Measured on 2026-12-18 (this machine, seeds 1000-1029 of numpy's generator, Gymnasium's reset
 distribution): 13-18 of 30 50-step episodes successful (mean distance over the last 10 steps
-<= 0.08) over the settings tried; the old Rust expert on the same model: 16% of 100-step tests.
+<= 0.08) over the settings tried, 45 of 100 (seeds 1000-1099) with the defaults below; the old Rust expert on the same model: 16% of 100-step tests.
 Failures: the pre-push point out of reach near the robot's base (IK residual 0.03-0.3), the arm
 sweeping the object while it approaches, and pushes that reach the goal only in the last steps.
 
