@@ -6,6 +6,7 @@ use std::time::{Duration, Instant};
 
 use awet_common::policy::{episode_seed, SeedStream};
 use awet_common::rollout::{roll_out, EarlyTermination, Episode, RolloutScratch, RolloutSpec};
+use awet_common::shutdown::Shutdown;
 use awet_common::tasks::{AnyEnv, TaskName};
 use awet_proto::v1 as pb;
 use rand::SeedableRng;
@@ -30,7 +31,10 @@ pub struct Summary {
     pub first_version: Option<u64>,
     pub last_version: Option<u64>,
     pub versions_seen: u64,
+    /// The learner said the run is over.
     pub finished: bool,
+    /// Stopped on request (SIGINT, SIGTERM) before that.
+    pub stopped: bool,
 }
 
 /// How rollouts and weights travel.
@@ -52,11 +56,21 @@ impl Kind {
 }
 
 /// Registers with the learner at `learner` (retrying for `patience`), opens the transport and
-/// runs the actor's loop until the learner finishes.
-pub fn join(learner: &str, actor_id: u32, kind: Kind, max_episodes: Option<u64>, patience: Duration, log: &mut dyn FnMut(&str)) -> Result<Summary, String> {
+/// runs the actor's loop until the learner finishes or `shutdown` is requested.
+pub fn join(learner: &str, actor_id: u32, kind: Kind, max_episodes: Option<u64>, patience: Duration, shutdown: &Shutdown, log: &mut dyn FnMut(&str)) -> Result<Summary, String> {
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().map_err(|e| e.to_string())?;
     let name = kind.name();
-    let (_, reply) = rt.block_on(register(learner, actor_id, name, patience))?;
+    let registered = rt.block_on(async {
+        tokio::select! {
+            r = register(learner, actor_id, name, patience) => Some(r),
+            () = shutdown.wait() => None,
+        }
+    });
+    let Some(registered) = registered else {
+        log("stopped on request before registering");
+        return Ok(Summary { id: actor_id, transport: name.to_owned(), stopped: true, ..Summary::default() });
+    };
+    let (_, reply) = registered?;
     log(&format!("registered with {learner} ({}, {name} transport, policy v{})", reply.task, reply.policy_version));
     let mut transport: Box<dyn Transport> = match kind {
         Kind::Grpc => {
@@ -65,7 +79,7 @@ pub fn join(learner: &str, actor_id: u32, kind: Kind, max_episodes: Option<u64>,
         }
         Kind::Shm => Box::new(ShmTransport::open(&reply, patience)?),
     };
-    run(actor_id, name, &reply, transport.as_mut(), max_episodes, log)
+    run(actor_id, name, &reply, transport.as_mut(), max_episodes, shutdown, log)
 }
 
 /// The rollout spec the learner's registration describes.
@@ -81,13 +95,15 @@ pub fn spec_from_reply(r: &pb::RegisterReply) -> RolloutSpec {
     }
 }
 
-/// Runs until the learner finishes (or `max_episodes` episodes were rolled out).
+/// Runs until the learner finishes (or `max_episodes` episodes were rolled out, or `shutdown`
+/// is requested: the episode under way is not shipped, and the goodbye goes out as at the end).
 pub fn run(
     actor_id: u32,
     transport_name: &str,
     reply: &pb::RegisterReply,
     transport: &mut dyn Transport,
     max_episodes: Option<u64>,
+    shutdown: &Shutdown,
     log: &mut dyn FnMut(&str),
 ) -> Result<Summary, String> {
     let task: TaskName = reply.task.parse().map_err(|e| format!("learner's task: {e}"))?;
@@ -102,6 +118,11 @@ pub fn run(
     let mut current: Weights = loop {
         if let Some(w) = transport.poll_weights() {
             break w;
+        }
+        if shutdown.is_triggered() {
+            summary.stopped = true;
+            transport.last(actor_id, 0, reply.next_episode.saturating_sub(1))?;
+            return Ok(summary);
         }
         if start.elapsed() > Duration::from_secs(120) {
             return Err("no weights from the learner within 120 s".into());
@@ -120,6 +141,11 @@ pub fn run(
     loop {
         if current.done {
             summary.finished = true;
+            break;
+        }
+        if shutdown.is_triggered() {
+            log("stopped on request");
+            summary.stopped = true;
             break;
         }
         if max_episodes.is_some_and(|m| summary.kept + summary.discarded + summary.failed >= m) {

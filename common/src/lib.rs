@@ -13,6 +13,7 @@
 //! - [`mlp`]: a trained policy as plain weights: forward pass and file.
 //! - [`rollout`]: one training episode with exploration noise and the half-episode ET check.
 //! - [`cli`]: command-line parsing with the project's exit codes.
+//! - [`shutdown`]: the stop request SIGINT and SIGTERM trigger and every loop watches.
 //! - [`npy`]: the minimal `.npy`/`.npz` codec behind [`demos`].
 
 pub mod cli;
@@ -25,4 +26,5 @@ pub mod npy;
 pub mod policy;
 pub mod replay;
 pub mod rollout;
+pub mod shutdown;
 pub mod tasks;

@@ -110,7 +110,7 @@ fn main() {
         ];
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("../deploy/configs/{task}.toml"));
         let cfg = Config::load(&path, &overrides).unwrap_or_else(|e| panic!("{e}"));
-        let mut service = Service::start(&cfg, obs_dim, act_dim, Instant::now()).unwrap_or_else(|e| panic!("{e}"));
+        let mut service = Service::start(&cfg, obs_dim, act_dim, Instant::now(), &awet_common::shutdown::Shutdown::new()).unwrap_or_else(|e| panic!("{e}"));
         let policy = Agent::new(&cfg, obs_dim, act_dim).policy();
         service.open(&policy, register_reply(&cfg, obs_dim, act_dim, service.bound.port()));
         let url = format!("http://{}", service.bound);

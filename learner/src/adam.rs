@@ -141,3 +141,22 @@ mod tests {
         assert!(bits(a) != bits(c));
     }
 }
+
+/// Adam on one scalar (SAC's log α), with PyTorch's defaults (β = 0.9, 0.999; ε = 1e-8).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ScalarAdam {
+    m: f64,
+    v: f64,
+    t: i32,
+}
+
+impl ScalarAdam {
+    /// The step to subtract for gradient `g`.
+    pub fn step(&mut self, lr: f64, g: f64) -> f64 {
+        self.t += 1;
+        self.m = 0.9 * self.m + 0.1 * g;
+        self.v = 0.999 * self.v + 0.001 * g * g;
+        let (m, v) = (self.m / (1.0 - 0.9f64.powi(self.t)), self.v / (1.0 - 0.999f64.powi(self.t)));
+        lr * m / (v.sqrt() + 1e-8)
+    }
+}

@@ -226,6 +226,15 @@ pub struct ActorsConfig {
     pub local: usize,
 }
 
+/// How the learner runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LearnerMode {
+    /// `actors.local = 1`: the single-process trainer, the environment in process.
+    InProcess,
+    /// `actors.local = 0`: the service that actor processes join.
+    Service,
+}
+
 /// The distributed service (`actors.local = 0`): where it listens, how it paces the actors, and
 /// the shared-memory transport's limits.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -264,6 +273,11 @@ impl Config {
             .map_err(|e: toml::de::Error| err(e.to_string().trim().to_owned()))?;
         config.validate().map_err(err)?;
         Ok(config)
+    }
+
+    /// How the learner runs, as `actors.local` says (validated to 0 or 1).
+    pub fn mode(&self) -> LearnerMode {
+        if self.actors.local == 1 { LearnerMode::InProcess } else { LearnerMode::Service }
     }
 
     /// The Sakoe–Chiba radius of the DTW, if any (`dtw_band < 0` means none).

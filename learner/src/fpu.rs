@@ -3,7 +3,7 @@
 //! As training goes on, some of Adam's second moments, gradients and activations fall below
 //! `f32::MIN_POSITIVE` (about 1.2e-38). x86 handles such subnormal operands in microcode, tens of
 //! times slower than normal ones: a 50-episode Reacher run took 106 s with them and 67 s
-//! without (docs/RESULTS.md, "In real runs: subnormal floats"). PyTorch sets the same flags
+//! without (docs/experiments.md, "In real runs: subnormal floats"). PyTorch sets the same flags
 //! for the same reason (`torch.set_flush_denormal`). The guard sets them for the current thread
 //! only and restores the previous mode when dropped, so MuJoCo's physics on the same thread is
 //! left as it was.

@@ -5,13 +5,18 @@
 //! - [`adam`]: Adam as one pass over each parameter (burn's arithmetic, fused).
 //! - [`awet`]: AWET's equations, one function each, pure.
 //! - [`buffer`]: the expert buffer D_E (with Monte-Carlo returns) and the agent ring buffer D_A.
-//! - [`agent`]: the TD3-based agent: offline stage and online update.
+//! - [`agent`]: the agent on its base (TD3, DDPG, SAC): offline pre-training and the online
+//!   update, with AWET's losses and the RLfD baselines'.
 //! - [`fpu`]: denormal floats flushed to zero while the networks train.
 //! - [`malloc`]: the allocator keeps freed memory for the next update.
-//! - [`trainer`]: the single-process trainer (the paper's loop) and its run directory.
+//! - [`offline`]: what both learners do before the online stage: demonstrations, D_E, S_th,
+//!   the offline pre-training, the ET check.
+//! - [`report`]: `report.json` and the per-episode means of the update metrics.
+//! - [`error`]: why a run could not go on.
+//! - [`trainer`]: the single-process trainer (the paper's loop).
 //! - [`rundir`]: the run directory both learners write.
-//! - [`service`]: the distributed learner: gRPC service, ingest, pacing, weight broadcast.
-//! - [`shm`]: its iceoryx2 shared-memory transport.
+//! - [`service`]: the distributed learner: state, ingest and pacing, the gRPC and iceoryx2
+//!   shared-memory edges, weight broadcast, the evaluator.
 
 /// The commit this crate was built from (`learner/build.rs`): 12 hex digits, `+dirty` when its
 /// sources differed from it, or `unknown` outside a git checkout.
@@ -22,10 +27,12 @@ pub mod agent;
 pub mod awet;
 pub mod buffer;
 pub mod config;
+pub mod error;
 pub mod fpu;
 pub mod malloc;
 pub mod nets;
+pub mod offline;
+pub mod report;
 pub mod rundir;
 pub mod service;
-pub mod shm;
 pub mod trainer;

@@ -11,7 +11,8 @@ use awet_common::mlp::MlpPolicy;
 use serde::Serialize;
 
 use crate::config::Config;
-use crate::trainer::{Report, TrainError};
+use crate::error::TrainError;
+use crate::report::Report;
 
 /// One line of `eval.jsonl`.
 #[derive(Debug, Serialize)]
@@ -76,6 +77,13 @@ impl RunDir {
             self.first_at_95 = Some(episodes_kept);
         }
         self.eval_line(episodes_kept, updates, report)
+    }
+
+    /// Flushes `metrics.jsonl` and `eval.jsonl` (a run stopped on request ends with this).
+    pub fn flush(&mut self) -> Result<(), TrainError> {
+        let io = io_error(&self.path);
+        self.evals.flush().map_err(&io)?;
+        self.metrics.flush().map_err(&io)
     }
 
     /// Saves the final policy as `policy.npz`.

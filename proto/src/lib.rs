@@ -21,6 +21,7 @@ pub fn status_json(s: &v1::StatusReply) -> String {
             serde_json::json!({
                 "id": a.id, "transport": a.transport, "kept": a.kept, "discarded": a.discarded,
                 "rejected": a.rejected, "late": a.late, "lag": a.lag, "last_seen_seconds": a.last_seen_seconds,
+                "stopped": a.stopped,
             })
         })
         .collect();

@@ -3,14 +3,14 @@
 //! memory and MuJoCo.
 
 use std::path::Path;
-use std::sync::mpsc;
 use std::thread::JoinHandle;
 use std::time::Duration;
 
+use awet_common::shutdown::Shutdown;
 use awet_actor::run::{join, Kind, Summary};
 use awet_learner::config::Config;
 use awet_learner::service;
-use awet_learner::trainer::Report;
+use awet_learner::report::Report;
 
 /// A learner running on its own thread.
 #[derive(Debug)]
@@ -49,25 +49,22 @@ pub fn learner(config: &str, run_dir: &Path, overrides: &[&str]) -> Learner {
     let mut all = vec!["actors.local=0".to_owned(), "service.listen=\"127.0.0.1:0\"".to_owned(), format!("demos.path=\"{}\"", demos.display())];
     all.extend(overrides.iter().map(|s| s.to_string()));
     let cfg = Config::load(&path, &all).unwrap_or_else(|e| panic!("{e}"));
-    let (tx, rx) = mpsc::channel::<String>();
-    let run_dir = run_dir.to_owned();
+    let dir = run_dir.to_owned();
     let thread = std::thread::Builder::new()
         .name("learner".into())
-        .spawn(move || {
-            let mut log = |line: &str| {
-                eprintln!("learner: {line}");
-                let _ = tx.send(line.to_owned());
-            };
-            service::run(&cfg, &run_dir, &mut log).map_err(|e| e.to_string())
-        })
+        .spawn(move || service::run(&cfg, &dir, &Shutdown::new(), &mut |line| eprintln!("learner: {line}")).map_err(|e| e.to_string()))
         .expect("learner thread");
-    let url = loop {
-        let line = rx.recv_timeout(Duration::from_secs(120)).unwrap_or_else(|e| panic!("the learner did not start serving: {e}"));
-        if let Some(rest) = line.strip_prefix("serving on ") {
-            break format!("http://{}", rest.split_whitespace().next().unwrap_or_default());
+    // The address the learner writes once it serves (bounded poll).
+    let start = std::time::Instant::now();
+    let addr = loop {
+        if let Ok(text) = std::fs::read_to_string(run_dir.join("address")) {
+            break text.trim().to_owned();
         }
+        assert!(!thread.is_finished(), "the learner ended before it served");
+        assert!(start.elapsed() < Duration::from_secs(120), "the learner did not start serving within 120 s");
+        std::thread::sleep(Duration::from_millis(20));
     };
-    Learner { url, thread }
+    Learner { url: format!("http://{addr}"), thread }
 }
 
 /// Starts an actor on its own thread; it runs until the learner finishes.
@@ -80,6 +77,6 @@ pub fn actor(id: u32, url: &str, transport: &str) -> JoinHandle<Result<Summary, 
     let url = url.to_owned();
     std::thread::Builder::new()
         .name(format!("actor {id}"))
-        .spawn(move || join(&url, id, kind, None, Duration::from_secs(120), &mut |line| eprintln!("actor {id}: {line}")))
+        .spawn(move || join(&url, id, kind, None, Duration::from_secs(120), &Shutdown::new(), &mut |line| eprintln!("actor {id}: {line}")))
         .expect("actor thread")
 }

@@ -81,6 +81,12 @@ impl Proc {
         }
     }
 
+    /// Sends it a signal by name (`INT`, `TERM`, ...).
+    pub fn signal(&self, name: &str) {
+        let ok = Command::new("kill").args(["-s", name, &self.child.id().to_string()]).status().is_ok_and(|s| s.success());
+        assert!(ok, "kill -s {name} {} failed", self.name);
+    }
+
     /// Kills it (SIGKILL) at once.
     pub fn kill(mut self) {
         let _ = self.child.kill();
@@ -98,9 +104,27 @@ pub fn learner(config: &str, run_dir: &Path, overrides: &[&str]) -> (Proc, Strin
         cmd.arg("--set").arg(o);
     }
     let p = Proc::spawn("learner", cmd);
-    let line = p.wait_for_line("serving on ", Duration::from_secs(120));
-    let addr = line.split("serving on ").nth(1).and_then(|r| r.split_whitespace().next()).expect("address").to_owned();
+    let addr = wait_for_address(run_dir, &p, Duration::from_secs(120));
     (p, format!("http://{addr}"))
+}
+
+/// Polls (every 20 ms, for at most `timeout`) for the address the learner writes to
+/// `RUN_DIR/address` once it serves.
+pub fn wait_for_address(run_dir: &Path, learner: &Proc, timeout: Duration) -> String {
+    let start = Instant::now();
+    loop {
+        if let Ok(text) = std::fs::read_to_string(run_dir.join("address")) {
+            return text.trim().to_owned();
+        }
+        assert!(start.elapsed() < timeout, "{}: no {}/address within {timeout:?}; stderr:\n{}", learner.name, run_dir.display(), learner.log());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// A loopback port that was free a moment ago (bound on port 0, then released), for a learner
+/// whose address must be known before it starts.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).map(|a| a.port()).expect("a free port")
 }
 
 /// Starts an actor process.

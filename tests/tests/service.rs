@@ -1,6 +1,6 @@
 //! The distributed service, as real processes and in process (threads of this test): a learner
 //! and two actors over gRPC, shared memory and both, on Pendulum and Reacher; bad rollouts; an actor killed and restarted; an actor that starts before its learner;
-//! lockstep. Each run checks that every kept rollout arrived exactly once (actor and learner
+//! lockstep; SIGINT and SIGTERM. Each run checks that every kept rollout arrived exactly once (actor and learner
 //! counts agree), that discarded ones never reached D_A, that policy versions advanced and that
 //! status reports it all.
 
@@ -216,8 +216,8 @@ fn killed_actor_rejoins_and_leaves_no_partial_data() {
 fn actor_waits_for_a_learner_that_is_not_up_yet() {
     let dir = tempfile::tempdir().expect("tempdir");
     let run_dir = dir.path().join("run");
-    // A fixed port, since the actor must know it before the learner starts.
-    let port = 50_000 + (std::process::id() % 10_000) as u16;
+    // A port chosen before the learner starts, since the actor must know it first.
+    let port = awet_tests::procs::free_port();
     let url = format!("http://127.0.0.1:{port}");
     let early = actor(0, &url, "grpc");
     std::thread::sleep(Duration::from_secs(2));
@@ -339,4 +339,75 @@ fn bad_rollouts_are_rejected_and_the_run_goes_on() {
     assert_eq!(u(&status, "agent_buffer"), budget * T);
     let s = summary(&out);
     assert!(u(&s, "kept") >= budget);
+}
+
+/// Lines in the run's `metrics.jsonl` (one per kept episode).
+fn metrics_lines(run_dir: &Path) -> usize {
+    std::fs::read_to_string(run_dir.join("metrics.jsonl")).map_or(0, |t| t.lines().count())
+}
+
+/// The learner's kept-episode count, from a status query.
+fn kept_now(url: &str) -> u64 {
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().expect("runtime");
+    rt.block_on(async {
+        let mut client = LearnerClient::connect(url.to_owned()).await.expect("connect");
+        client.status(pb::StatusRequest {}).await.expect("status").into_inner().episodes_kept
+    })
+}
+
+/// Polls (every 100 ms, for at most `timeout`) until the learner has kept `n` episodes.
+fn wait_for_kept(url: &str, n: u64, timeout: Duration, learner: &Proc) {
+    let start = std::time::Instant::now();
+    while kept_now(url) < n {
+        assert!(start.elapsed() < timeout, "{n} kept episodes not reached within {timeout:?}; learner:\n{}", learner.log());
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// SIGINT to one actor stops it cleanly while the run goes on: it says goodbye and exits 0.
+/// SIGTERM to the learner then stops the learner and the other actor within 5 s: both exit 0,
+/// every shipped rollout is accounted for, both goodbyes are counted, the policy is written and
+/// no final evaluation is made (so no `report.json`).
+#[test]
+fn sigint_and_sigterm_stop_actors_and_the_learner_cleanly() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let run_dir = dir.path().join("run");
+    // A budget the run never reaches.
+    let (l, url) = learner("deploy/configs/pendulum.toml", &run_dir, &refs(&quick(100_000)));
+    let grpc = actor(0, &url, "grpc");
+    let shm = actor(1, &url, "shm");
+    wait_for_kept(&url, 4, LIMIT, &l);
+    grpc.signal("INT");
+    let (ok, out) = grpc.finish(Duration::from_secs(5));
+    assert!(ok, "the actor stopped by SIGINT exited with an error");
+    let first = summary(&out);
+    assert!(first["stopped"].as_bool().unwrap_or(false), "{first}");
+    // The run goes on with the other actor.
+    let n = kept_now(&url);
+    wait_for_kept(&url, n + 2, LIMIT, &l);
+    let t0 = std::time::Instant::now();
+    l.signal("TERM");
+    let (ok, _) = l.finish(Duration::from_secs(5));
+    assert!(ok, "the learner stopped by SIGTERM exited with an error");
+    let (ok, out) = shm.finish(Duration::from_secs(5));
+    assert!(ok, "the other actor exited with an error");
+    assert!(t0.elapsed() < Duration::from_secs(5), "stopping took {:?}", t0.elapsed());
+    let second = summary(&out);
+    assert!(second["finished"].as_bool().unwrap_or(false), "the learner's end reached the actor: {second}");
+
+    let status = read_json(&run_dir.join("status.json"));
+    assert_eq!(status["phase"], "stopped", "{status}");
+    let actors = status["actors"].as_array().expect("actors");
+    for s in [&first, &second] {
+        let id = u(s, "id");
+        let a = actors.iter().find(|a| u(a, "id") == id).unwrap_or_else(|| panic!("actor {id} not in {status}"));
+        assert_eq!(a["stopped"], true, "actor {id}'s goodbye was not counted: {a}");
+        assert_eq!(u(s, "kept"), u(a, "kept") + u(a, "late"), "actor {id}: {s} vs {a}");
+        assert_eq!(u(s, "discarded"), u(a, "discarded"), "actor {id}: {s} vs {a}");
+    }
+    let kept = u(&status, "episodes_kept");
+    assert_eq!(metrics_lines(&run_dir) as u64, kept, "one metrics line per kept episode: {status}");
+    assert_eq!(u(&status, "agent_buffer"), kept * T, "{status}");
+    assert!(run_dir.join("policy.npz").exists(), "the policy was not written");
+    assert!(!run_dir.join("report.json").exists(), "a stopped run has no final evaluation");
 }

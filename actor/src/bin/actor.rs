@@ -1,12 +1,14 @@
 //! `actor --id N --learner URL [--transport shm|grpc] [--episodes N]`: joins a learner, rolls
 //! out its policy, ships kept episodes; prints a JSON summary on stdout when the learner
-//! finishes. Exit 64 for bad usage, 1 when the learner cannot be reached or rejects it.
+//! finishes (or SIGINT/SIGTERM stops it). Exit 64 for bad usage, 1 when the learner cannot be
+//! reached or rejects it.
 
 use std::process::ExitCode;
 use std::time::Duration;
 
 use awet_actor::run::{join, Kind};
 use awet_common::cli::parse_args;
+use awet_common::shutdown::Shutdown;
 use clap::Parser;
 
 /// An AWET actor process.
@@ -36,7 +38,16 @@ fn main() -> ExitCode {
         Err(code) => return code,
     };
     let id = cli.id;
-    let result = join(&cli.learner, id, cli.transport, cli.episodes, Duration::from_secs(cli.patience), &mut |line| eprintln!("actor {id}: {line}"));
+    // SIGINT or SIGTERM: stop after the current episode, say goodbye, print the summary, exit 0;
+    // a second one ends the process at once.
+    let shutdown = match Shutdown::on_signals(move |signal| eprintln!("actor {id}: {signal}: stopping")) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("actor {id}: cannot install the signal handlers: {e}");
+            return ExitCode::from(1);
+        }
+    };
+    let result = join(&cli.learner, id, cli.transport, cli.episodes, Duration::from_secs(cli.patience), &shutdown, &mut |line| eprintln!("actor {id}: {line}"));
     match result {
         Ok(summary) => {
             println!("{}", serde_json::to_string(&summary).unwrap_or_default());

@@ -6,9 +6,11 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use awet_learner::config::Config;
+use awet_learner::config::{Config, LearnerMode};
+use awet_learner::error::TrainError;
 use awet_learner::{service, trainer};
 use awet_common::cli::parse_args;
+use awet_common::shutdown::Shutdown;
 use clap::Parser;
 
 /// Train AWET (or plain TD3) on one task: the environment in process, or served to actors.
@@ -61,10 +63,22 @@ fn main() -> ExitCode {
         awet_learner::agent::set_update_threads(n.into());
     }
     let run_dir = cli.run_dir.unwrap_or_else(|| service::default_run_dir(&cfg));
+    // SIGINT or SIGTERM: a clean stop (the metrics so far and the policy are written); a second
+    // one ends the process at once.
+    let shutdown = match Shutdown::on_signals(|signal| eprintln!("learner: {signal}: stopping")) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("learner: cannot install the signal handlers: {e}");
+            return ExitCode::from(1);
+        }
+    };
     let mut log = |line: &str| eprintln!("learner: {line}");
-    let result = if cfg.actors.local == 1 { trainer::run(&cfg, &run_dir, &mut log) } else { service::run(&cfg, &run_dir, &mut log) };
+    let result = match cfg.mode() {
+        LearnerMode::InProcess => trainer::run(&cfg, &run_dir, &shutdown, &mut log),
+        LearnerMode::Service => service::run(&cfg, &run_dir, &shutdown, &mut log),
+    };
     match result {
-        Ok(_) => ExitCode::SUCCESS,
+        Ok(_) | Err(TrainError::Stopped { .. }) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("learner: {e}");
             ExitCode::from(1)

@@ -14,7 +14,8 @@ use awet_proto::v1 as pb;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 
-use crate::service::{Incoming, Reject, Shared};
+use super::ingest::{Incoming, Reject};
+use super::state::Shared;
 
 /// Serves until the process ends. `ready` hears whether the services could be made.
 pub fn serve(

@@ -1,0 +1,224 @@
+//! The agent's unit tests.
+
+use std::path::Path;
+
+use rand::Rng;
+
+use super::*;
+
+fn agent(algo: &str) -> Agent {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/configs/reacher.toml");
+    let o = [format!("algo=\"{algo}\""), "network.hidden=[16, 16]".to_owned()];
+    let cfg = Config::load(&path, &o).unwrap_or_else(|e| panic!("{e}"));
+    Agent::new(&cfg, 10, 2)
+}
+
+fn batch(rng: &mut impl Rng, n: usize) -> Batch {
+    let mut v = |k: usize| (0..k).map(|_| rng.random_range(-1.0f32..1.0)).collect::<Vec<_>>();
+    Batch { len: n, obs: v(n * 10), act: v(n * 2), rew: v(n), next_obs: v(n * 10), done: vec![0.0; n], q_e: v(n) }
+}
+
+#[test]
+fn input_scale_fits_the_rows_and_folds_into_the_exported_policy() {
+    let rows = [[1.0, 5.0, -2.0], [3.0, 5.0, 0.0], [2.0, 5.0, 2.0]];
+    let scale = InputScale::fit(rows.iter().map(|r| &r[..]), 3);
+    assert_eq!(scale.mean, vec![2.0, 5.0, 0.0]);
+    // Population std; the constant dimension keeps scale 1.
+    let want = [(2.0f32 / 3.0).sqrt(), 1.0, (8.0f32 / 3.0).sqrt()];
+    assert!(scale.scale.iter().zip(want).all(|(s, w)| (s - w).abs() < 1e-6), "{:?}", scale.scale);
+
+    let mut a = agent("td3");
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let b = batch(&mut rng, 5);
+    let mean: Vec<f32> = (0..10).map(|i| 0.3 * i as f32 - 1.0).collect();
+    let std: Vec<f32> = (0..10).map(|i| 0.05 + 0.4 * i as f32).collect();
+    a.set_input_scale(InputScale { mean: mean.clone(), scale: std.clone() });
+    let scaled: Vec<f32> = b.obs.iter().enumerate().map(|(k, v)| (v - mean[k % 10]) / std[k % 10]).collect();
+    let net = a.actor.forward(matrix(&scaled, 5, 10, &a.device)).inner().into_data().try_to_vec::<f32>().expect("f32");
+    let mut policy = a.policy();
+    for (row, want) in b.obs.chunks(10).zip(net.chunks(2)) {
+        let raw: Vec<f64> = row.iter().map(|&v| v as f64).collect();
+        let mut got = [0.0; 2];
+        policy.forward(&raw, &mut got);
+        assert!(got.iter().zip(want).all(|(g, &w)| (g - w as f64).abs() < 1e-4), "{got:?} against {want:?}");
+    }
+}
+
+fn run(algo: &str) -> (Vec<bool>, bool, [f64; 2]) {
+    let mut a = agent(algo);
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let sizes = a.batch_sizes();
+    let before = a.critic2.mlp.export();
+    let mut actor_steps = Vec::new();
+    let mut last = UpdateMetrics::default();
+    for _ in 0..4 {
+        last = a.update(&batch(&mut rng, sizes.agent), &batch(&mut rng, sizes.expert));
+        actor_steps.push(last.actor_loss.is_some());
+    }
+    (actor_steps, a.critic2.mlp.export() != before, last.critic_loss)
+}
+
+/// DDPG: the actor on every update, critic 2 never trained, one loss reported twice; TD3:
+/// the actor every `policy_delay` (2) updates and both critics trained.
+#[test]
+fn ddpg_has_one_critic_and_no_policy_delay() {
+    let (actor, critic2_moved, loss) = run("ddpg");
+    assert_eq!(actor, vec![true; 4]);
+    assert!(!critic2_moved);
+    assert_eq!(loss[0], loss[1]);
+    let (actor, critic2_moved, loss) = run("td3");
+    assert_eq!(actor, vec![false, true, false, true]);
+    assert!(critic2_moved);
+    assert_ne!(loss[0], loss[1]);
+}
+
+/// The twin critics trained on two threads give the numbers of one thread, bit for bit:
+/// every update's metrics and the policy after them, for each base and preset.
+#[test]
+fn two_update_threads_give_the_numbers_of_one() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/configs/reacher.toml");
+    let settings: [&[&str]; 5] = [
+        &["awet.enabled=false"],
+        &["preset=\"paper\""],
+        &["preset=\"reference\""],
+        &["algo=\"sac\""],
+        &["algo=\"ddpg\""],
+    ];
+    for setting in settings {
+        let run = |threads: usize| {
+            let o: Vec<String> = setting.iter().map(|s| s.to_string()).chain(["network.hidden=[16, 16]".to_owned()]).collect();
+            let mut a = Agent::new(&Config::load(&path, &o).unwrap_or_else(|e| panic!("{e}")), 10, 2);
+            a.set_threads(threads);
+            let mut rng = ChaCha8Rng::seed_from_u64(3);
+            let sizes = a.batch_sizes();
+            let metrics: Vec<String> = (0..6)
+                .map(|_| {
+                    let (b_a, b_e) = (batch(&mut rng, sizes.agent), batch(&mut rng, sizes.expert));
+                    format!("{:?}", a.update(&b_a, &b_e))
+                })
+                .collect();
+            (metrics, a.policy().layers.iter().map(|l| (l.weight.clone(), l.bias.clone())).collect::<Vec<_>>())
+        };
+        let (one, two) = (run(1), run(2));
+        assert_ne!(one.0[0], one.0[5], "{setting:?}: the updates train");
+        assert_eq!(one, two, "{setting:?}");
+    }
+}
+
+/// The two shares of a deterministic actor step (first and second halves of each batch, odd
+/// sizes included) give the loss and the gradients of the whole batches, for plain TD3,
+/// AWET-TD3 with either preset and AWET-DDPG.
+#[test]
+fn actor_step_shares_add_up_to_the_whole_batches() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/configs/reacher.toml");
+    let settings: [&[&str]; 4] = [&["awet.enabled=false"], &["preset=\"paper\""], &["preset=\"reference\""], &["algo=\"ddpg\""]];
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    for setting in settings {
+        let o: Vec<String> = setting.iter().map(|s| s.to_string()).chain(["network.hidden=[16, 16]".to_owned()]).collect();
+        let a = Agent::new(&Config::load(&path, &o).unwrap_or_else(|e| panic!("{e}")), 10, 2);
+        let (b_a, b_e) = (batch(&mut rng, 7), batch(&mut rng, 5));
+        let n_e = if a.cfg.awet.enabled { 5 } else { 0 };
+        let c2 = a.twin().then_some(&a.critic2);
+        let whole = actor_loss_share(&a.actor, &a.critic1, c2, &a.actor_rows(&b_a, &b_e, 0..7, 0..n_e), &a.cfg.awet, a.cfg.preset);
+        let (whole_loss, whole_grads) = actor_share_grads(&a.actor, whole);
+        let (loss, grads) = a.actor_step_shares(&b_a, &b_e);
+        assert!((loss - whole_loss).abs() <= 1e-5 * whole_loss.abs().max(1.0), "{setting:?}: {loss} vs {whole_loss}");
+        let (g, w) = (a.actor.mlp.flat_grads(&grads), a.actor.mlp.flat_grads(&whole_grads));
+        assert_eq!(g.len(), w.len());
+        let scale = w.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        assert!(scale > 0.0, "{setting:?}: the actor has a gradient");
+        for (x, y) in g.iter().zip(&w) {
+            assert!((x - y).abs() <= 1e-5 * scale, "{setting:?}: {x} vs {y}");
+        }
+    }
+}
+
+/// SAC: twin critics, the actor every update, a Gaussian head of twice the action size
+/// whose exported policy is Gaussian, and a temperature that moves from its initial 1.0.
+#[test]
+fn sac_updates_actor_every_step_and_tunes_alpha() {
+    let (actor, critic2_moved, loss) = run("sac");
+    assert_eq!(actor, vec![true; 4]);
+    assert!(critic2_moved);
+    assert_ne!(loss[0], loss[1]);
+    let mut a = agent("sac");
+    let p = a.policy();
+    assert!(p.gaussian && p.act_dim() == 2 && p.layers.last().map(|l| l.output) == Some(4));
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let sizes = a.batch_sizes();
+    let m = a.update(&batch(&mut rng, sizes.agent), &batch(&mut rng, sizes.expert));
+    let alpha = m.alpha.expect("SAC reports α");
+    assert!(alpha.is_finite() && alpha != 1.0, "{alpha}");
+    assert_eq!(alpha, a.alpha());
+}
+
+/// The baselines' batch from D_A ∪ D_E: 5000 demonstrations beside 50 agent transitions give
+/// 99 demonstration rows of 100, beside 45 000 give 10.
+#[test]
+fn union_batches_follow_buffer_sizes() {
+    assert_eq!(union_split(100, 50, 5000), BatchSizes { agent: 1, expert: 99 });
+    assert_eq!(union_split(100, 45_000, 5000), BatchSizes { agent: 90, expert: 10 });
+    assert_eq!(union_split(100, 0, 5000), BatchSizes { agent: 0, expert: 100 });
+}
+
+fn rlfd_agent(method: &str, extra: &str) -> Agent {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/configs/reacher.toml");
+    let o = ["algo=\"ddpg\"".to_owned(), "awet.enabled=false".into(), format!("rlfd.method=\"{method}\""), "network.hidden=[16, 16]".into(), extra.to_owned()];
+    Agent::new(&Config::load(&path, &o).unwrap_or_else(|e| panic!("{e}")), 10, 2)
+}
+
+/// DDPGfD's actor loss is DDPG's plus λ_BC times the BC term: with λ_BC = 0 it is DDPG's on
+/// the joined rows; AWAC trains the actor on every update with a finite loss.
+#[test]
+fn rlfd_losses() {
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let (b_a, b_e) = (batch(&mut rng, 60), batch(&mut rng, 40));
+    let l0 = rlfd_agent("ddpgfd", "rlfd.bc_weight=0.0").update(&b_a, &b_e).actor_loss.expect("actor");
+    let l1 = rlfd_agent("ddpgfd", "rlfd.bc_weight=1.0").update(&b_a, &b_e).actor_loss.expect("actor");
+    assert!(l1 > l0, "the BC term adds a positive amount: {l1} vs {l0}");
+    let mut joined = Batch::default();
+    joined.join(&b_a, &b_e);
+    let plain = rlfd_agent("none", "seed=0").update(&joined, &Batch::default()).actor_loss.expect("actor");
+    assert!((plain - l0).abs() < 1e-6, "{plain} vs {l0}");
+    let mut awac = rlfd_agent("awac", "seed=0");
+    for _ in 0..3 {
+        let m = awac.update(&b_a, &b_e);
+        assert!(m.actor_loss.is_some_and(f64::is_finite), "{m:?}");
+    }
+    // On SAC, AWAC has no temperature: α stays 0 and is not tuned.
+    let mut awac_sac = rlfd_agent("awac", "algo=\"sac\"");
+    let m = awac_sac.update(&b_a, &b_e);
+    assert!(m.actor_loss.is_some_and(f64::is_finite) && m.alpha.is_none() && awac_sac.alpha() == 0.0, "{m:?}");
+}
+
+/// Freezing the critics for an actor step computes no critic gradient and leaves the
+/// actor's gradient as it was (compared through one plain SGD step from the same weights).
+#[test]
+fn frozen_critics_keep_the_actor_gradient() {
+    use burn::optim::SgdConfig;
+    let mut a = agent("td3");
+    let b = batch(&mut ChaCha8Rng::seed_from_u64(4), 20);
+    let s = a.states(&b, false, &a.device.clone());
+    let loss = |a: &Agent| a.critic1.forward(s.clone(), a.actor.forward(s.clone())).mean();
+    let sgd_step = |a: &Agent, grads: GradientsParams| SgdConfig::new().init().step(0.1, a.actor.clone(), grads).mlp.export();
+    let mut g = loss(&a).backward();
+    let (live_actor, live_critic) = (GradientsParams::from_module(&mut g, &a.actor), GradientsParams::from_module(&mut g, &a.critic1));
+    let kept = a.freeze_critics();
+    let mut g = loss(&a).backward();
+    let (frozen_actor, frozen_critic) = (GradientsParams::from_module(&mut g, &a.actor), GradientsParams::from_module(&mut g, &a.critic1));
+    assert!(!live_critic.is_empty() && frozen_critic.is_empty(), "{} vs {}", live_critic.len(), frozen_critic.len());
+    let (w_live, w_frozen) = (sgd_step(&a, live_actor), sgd_step(&a, frozen_actor));
+    a.thaw(kept);
+    assert_eq!(w_live, w_frozen);
+    assert_ne!(w_live, a.actor.mlp.export(), "the step moved the actor");
+    let mut g = loss(&a).backward();
+    assert!(!GradientsParams::from_module(&mut g, &a.critic1).is_empty(), "thawed critics train again");
+}
+
+/// Adam on a scalar: the first step is lr · sign(g) (bias-corrected m/√v = g/|g|).
+#[test]
+fn scalar_adam_first_step() {
+    let mut opt = ScalarAdam::default();
+    assert!((opt.step(1e-3, 5.0) - 1e-3).abs() < 1e-9);
+    assert!((ScalarAdam::default().step(1e-3, -0.2) + 1e-3).abs() < 1e-9);
+}

@@ -1,0 +1,107 @@
+//! The periodic §7 evaluations, on a thread of their own beside the updates.
+
+use std::sync::Arc;
+
+use awet_common::eval::{evaluate, EvalReport};
+use awet_common::mlp::MlpPolicy;
+use awet_common::tasks::AnyEnv;
+
+use crate::config::Config;
+use crate::error::TrainError;
+use crate::rundir::RunDir;
+
+use super::state::Shared;
+
+/// A finished periodic evaluation: episodes kept and updates when its policy was taken.
+pub(super) type Evaluated = Result<(u64, u64, EvalReport), TrainError>;
+
+/// Runs the periodic §7 evaluations on a thread of their own, on a copy of the policy, so the
+/// updates go on meanwhile (the single-process trainer, the paper's loop, evaluates in line;
+/// the policy evaluated and the protocol are the same). Evaluations finish in the order they
+/// were asked for.
+pub(super) struct Evaluator {
+    to: Option<std::sync::mpsc::Sender<(u64, u64, MlpPolicy)>>,
+    from: std::sync::mpsc::Receiver<Evaluated>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Evaluator {
+    pub(super) fn spawn(cfg: &Config, shared: &Arc<Shared>) -> Result<Evaluator, TrainError> {
+        let (to, jobs) = std::sync::mpsc::channel::<(u64, u64, MlpPolicy)>();
+        let (done, from) = std::sync::mpsc::channel();
+        let (task, episodes, seed, shared) = (cfg.task, cfg.eval.episodes, cfg.seed, Arc::clone(shared));
+        let thread = std::thread::Builder::new()
+            .name("evaluator".into())
+            .spawn(move || {
+                let mut env = match AnyEnv::new(task) {
+                    Ok(env) => env,
+                    Err(e) => {
+                        let _ = done.send(Err(e.into()));
+                        return;
+                    }
+                };
+                for (kept, updates, mut policy) in jobs {
+                    let report = evaluate(&mut env, &mut policy, episodes, seed);
+                    shared.lock().last_eval = Some((report.success_rate, kept));
+                    if done.send(Ok((kept, updates, report))).is_err() {
+                        return;
+                    }
+                }
+            })
+            .map_err(TrainError::Thread)?;
+        Ok(Evaluator { to: Some(to), from, thread: Some(thread) })
+    }
+
+    /// Queues an evaluation of `policy`, taken after `updates` updates with `kept` episodes kept.
+    pub(super) fn submit(&self, kept: u64, updates: u64, policy: MlpPolicy) {
+        if let Some(to) = &self.to {
+            // A send fails only if the thread has ended, and then it has sent its error.
+            let _ = to.send((kept, updates, policy));
+        }
+    }
+
+    /// The evaluations finished since the last call.
+    pub(super) fn finished(&self) -> Vec<Evaluated> {
+        self.from.try_iter().collect()
+    }
+
+    /// Drops the queued evaluations without waiting (a run stopped on request): the thread
+    /// ends after the one it is running.
+    pub(super) fn abandon(mut self) {
+        self.to = None;
+        self.thread = None;
+    }
+
+    /// Waits for the queued evaluations and returns them.
+    pub(super) fn finish(mut self) -> Vec<Evaluated> {
+        self.to = None;
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+        self.from.try_iter().collect()
+    }
+}
+
+/// Writes a periodic evaluation to the run directory and the log (episode 0: the one after the
+/// offline stage, which, as in the single-process trainer, does not count for
+/// `first_episode_at_95`).
+pub(super) fn log_eval(shared: &Shared, out: &mut RunDir, budget: u64, (kept, updates, report): (u64, u64, EvalReport), log: &mut dyn FnMut(&str)) -> Result<(), TrainError> {
+    if kept == 0 {
+        out.eval_line(0, updates, &report)?;
+        log(&format!("after the offline stage: eval success {:.0}%, return {:.2}", 100.0 * report.success_rate, report.mean_return));
+        return Ok(());
+    }
+    out.eval(kept as usize, updates, &report)?;
+    let st = shared.status();
+    log(&format!(
+        "episode {kept}/{budget} ({} discarded by actors): eval success {:.0}%, return {:.2}; {} updates, policy v{}, max lag {}; {:.0} s",
+        st.episodes_discarded,
+        100.0 * report.success_rate,
+        report.mean_return,
+        updates,
+        st.policy_version,
+        st.max_lag,
+        out.elapsed()
+    ));
+    Ok(())
+}
