@@ -12,6 +12,7 @@ use tokio::sync::{mpsc, Notify};
 use tonic::transport::{Channel, Endpoint};
 
 use crate::transport::{rollout_to_wire, weights_from_wire, Flow, Shipment, Transport, Weights};
+use tracing::warn;
 
 /// The largest message either side accepts, matching the learner's default.
 pub const MAX_MESSAGE: usize = 16 * 1024 * 1024;
@@ -148,7 +149,7 @@ impl WeightsFeed {
     pub fn poll(&self) -> Option<Weights> {
         let mut l = lock(&self.latest);
         if let Some(e) = l.error.take() {
-            eprintln!("actor: {e}");
+            warn!("{e}");
         }
         if !l.fresh {
             return None;

@@ -12,6 +12,7 @@ use awet_proto::v1 as pb;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
+use tracing::{info, info_span, warn};
 
 use crate::grpc::{register, spawn_weights, GrpcTransport};
 use crate::shm::ShmTransport;
@@ -57,9 +58,10 @@ impl Kind {
 
 /// Registers with the learner at `learner` (retrying for `patience`), opens the transport and
 /// runs the actor's loop until the learner finishes or `shutdown` is requested.
-pub fn join(learner: &str, actor_id: u32, kind: Kind, max_episodes: Option<u64>, patience: Duration, shutdown: &Shutdown, log: &mut dyn FnMut(&str)) -> Result<Summary, String> {
+pub fn join(learner: &str, actor_id: u32, kind: Kind, max_episodes: Option<u64>, patience: Duration, shutdown: &Shutdown) -> Result<Summary, String> {
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().map_err(|e| e.to_string())?;
     let name = kind.name();
+    let _actor = info_span!("actor", id = actor_id, transport = name).entered();
     let registered = rt.block_on(async {
         tokio::select! {
             r = register(learner, actor_id, name, patience) => Some(r),
@@ -67,11 +69,11 @@ pub fn join(learner: &str, actor_id: u32, kind: Kind, max_episodes: Option<u64>,
         }
     });
     let Some(registered) = registered else {
-        log("stopped on request before registering");
+        info!("stopped on request before registering");
         return Ok(Summary { id: actor_id, transport: name.to_owned(), stopped: true, ..Summary::default() });
     };
     let (_, reply) = registered?;
-    log(&format!("registered with {learner} ({}, {name} transport, policy v{})", reply.task, reply.policy_version));
+    info!("registered with {learner} ({}, {name} transport, policy v{})", reply.task, reply.policy_version);
     let mut transport: Box<dyn Transport> = match kind {
         Kind::Grpc => {
             let feed = spawn_weights(rt.handle(), learner.to_owned(), actor_id, reply.obs_dim as usize, reply.act_dim as usize, patience);
@@ -79,7 +81,7 @@ pub fn join(learner: &str, actor_id: u32, kind: Kind, max_episodes: Option<u64>,
         }
         Kind::Shm => Box::new(ShmTransport::open(&reply, patience)?),
     };
-    run(actor_id, name, &reply, transport.as_mut(), max_episodes, shutdown, log)
+    run(actor_id, name, &reply, transport.as_mut(), max_episodes, shutdown)
 }
 
 /// The rollout spec the learner's registration describes.
@@ -104,7 +106,6 @@ pub fn run(
     transport: &mut dyn Transport,
     max_episodes: Option<u64>,
     shutdown: &Shutdown,
-    log: &mut dyn FnMut(&str),
 ) -> Result<Summary, String> {
     let task: TaskName = reply.task.parse().map_err(|e| format!("learner's task: {e}"))?;
     let mut env = AnyEnv::new(task).map_err(|e| e.to_string())?;
@@ -144,7 +145,7 @@ pub fn run(
             break;
         }
         if shutdown.is_triggered() {
-            log("stopped on request");
+            info!("stopped on request");
             summary.stopped = true;
             break;
         }
@@ -192,7 +193,7 @@ pub fn run(
             summary.kept += 1;
             last_kept_version = Some(current.version);
             if summary.kept % 50 == 0 {
-                log(&format!("{} kept, {} discarded, policy v{}", summary.kept, summary.discarded, current.version));
+                info!("{} kept, {} discarded, policy v{}", summary.kept, summary.discarded, current.version);
             }
             f
         };
@@ -208,7 +209,7 @@ pub fn run(
     }
     // Goodbye, with the discards not yet reported (the learner counts them either way).
     if let Err(e) = transport.last(actor_id, unreported, index.saturating_sub(1)) {
-        log(&format!("could not say goodbye: {e}"));
+        warn!("could not say goodbye: {e}");
     }
     Ok(summary)
 }

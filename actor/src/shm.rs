@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 use iceoryx2::prelude::*;
 
 use crate::transport::{weights_from_wire, Flow, Shipment, Transport, Weights};
+use tracing::warn;
 
 /// The shared-memory transport.
 pub struct ShmTransport {
@@ -122,7 +123,7 @@ impl Transport for ShmTransport {
                         let (n_in, n_out) = (h.sizes[i] as usize, h.sizes[i + 1] as usize);
                         let end = at + n_in * n_out + n_out;
                         if end > payload.len() {
-                            eprintln!("actor: shared-memory weights v{} are shorter than their header says", h.version);
+                            warn!("shared-memory weights v{} are shorter than their header says", h.version);
                             break;
                         }
                         layers.push(pb::Layer {
@@ -139,12 +140,12 @@ impl Transport for ShmTransport {
                             self.done |= w.done;
                             newest = Some(w);
                         }
-                        Err(e) => eprintln!("actor: {e}"),
+                        Err(e) => warn!("{e}"),
                     }
                 }
                 Ok(None) => return newest,
                 Err(e) => {
-                    eprintln!("actor: shared-memory weights: {e:?}");
+                    warn!("shared-memory weights: {e:?}");
                     return newest;
                 }
             }

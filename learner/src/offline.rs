@@ -12,6 +12,7 @@ use awet_common::rollout::EarlyTermination;
 use awet_common::shutdown::Shutdown;
 use awet_common::tasks::AnyEnv;
 use rand_chacha::ChaCha8Rng;
+use tracing::{debug, info};
 
 use crate::agent::{Agent, InputScale};
 use crate::buffer::ExpertBuffer;
@@ -20,10 +21,10 @@ use crate::error::TrainError;
 
 /// Loads the configured demonstrations, recording them with the scripted expert first when the
 /// file is missing.
-pub fn load_or_record_demos(cfg: &Config, log: &mut dyn FnMut(&str)) -> Result<DemoSet, TrainError> {
+pub fn load_or_record_demos(cfg: &Config) -> Result<DemoSet, TrainError> {
     let path = &cfg.demos.path;
     if !path.exists() {
-        log(&format!("{} is missing: recording {} demos with the scripted expert", path.display(), cfg.demos.count));
+        info!("{} is missing: recording {} demos with the scripted expert", path.display(), cfg.demos.count);
         let mut env = AnyEnv::new(cfg.task)?;
         let set = demos::record(&mut env, expert_for(cfg.task).as_mut(), cfg.demos.count, cfg.seed, 0.0, demos::Labels::Executed, |_, _| {})?;
         set.save(path)?;
@@ -74,38 +75,37 @@ pub fn offline_stage(
     agent: &mut Agent,
     rng: &mut ChaCha8Rng,
     shutdown: &Shutdown,
-    log: &mut dyn FnMut(&str),
     phase: &mut dyn FnMut(Phase),
 ) -> Result<Offline, TrainError> {
     if !cfg.awet.enabled {
-        return rlfd_offline_stage(cfg, agent, rng, shutdown, log, phase);
+        return rlfd_offline_stage(cfg, agent, rng, shutdown, phase);
     }
-    let set = load_or_record_demos(cfg, log)?;
+    let set = load_or_record_demos(cfg)?;
     let half = cfg.online.episode_steps / 2;
     let obs_dim = set.obs_dim;
     let d_e = ExpertBuffer::new(&set, cfg.demos.count, cfg.online.gamma, cfg.online.q_e_tail, rng);
-    scale_inputs(cfg, agent, &d_e, log);
+    scale_inputs(cfg, agent, &d_e);
     let prefixes: Vec<Seq<'_>> = d_e.episodes.iter().map(|e| Seq::new(&e[..half * obs_dim], obs_dim)).collect();
     let s = s_th(&prefixes, cfg.awet.s_th, cfg.dtw_band());
-    log(&format!("D_E: {} transitions from {} demos, mean Q_E {:.3}, S_th = {s:.4}", d_e.len(), cfg.demos.count, d_e.mean_q_e()));
+    info!("D_E: {} transitions from {} demos, mean Q_E {:.3}, S_th = {s:.4}", d_e.len(), cfg.demos.count, d_e.mean_q_e());
     let t0 = Instant::now();
     phase(Phase::PretrainCritic);
-    let lc = agent.pretrain_critics(&d_e, cfg.offline.critic_steps, rng, progress("pretrain-critic", cfg.offline.critic_steps, shutdown, log));
+    let lc = agent.pretrain_critics(&d_e, cfg.offline.critic_steps, rng, progress("pretrain-critic", cfg.offline.critic_steps, shutdown));
     stopped(shutdown)?;
     phase(Phase::PretrainActor);
-    let la = agent.pretrain_actor(&d_e, cfg.offline.actor_steps, rng, progress("pretrain-actor", cfg.offline.actor_steps, shutdown, log));
+    let la = agent.pretrain_actor(&d_e, cfg.offline.actor_steps, rng, progress("pretrain-actor", cfg.offline.actor_steps, shutdown));
     stopped(shutdown)?;
     let seconds = t0.elapsed().as_secs_f64();
-    log(&format!("offline stage: critic losses {:.4} {:.4}, actor loss {la:.4}, {seconds:.1} s", lc[0], lc[1]));
+    info!("offline stage: critic losses {:.4} {:.4}, actor loss {la:.4}, {seconds:.1} s", lc[0], lc[1]);
     Ok(Offline { expert: Some(d_e), threshold: Some(s), seconds })
 }
 
 /// A pre-training's progress callback: logs `name k/steps` every 250 steps, and breaks off at
 /// the next step once a stop is requested.
-fn progress<'a>(name: &'a str, steps: usize, shutdown: &'a Shutdown, log: &'a mut dyn FnMut(&str)) -> impl FnMut(usize) -> ControlFlow<()> + 'a {
+fn progress<'a>(name: &'a str, steps: usize, shutdown: &'a Shutdown) -> impl FnMut(usize) -> ControlFlow<()> + 'a {
     move |k| {
         if k % 250 == 0 {
-            log(&format!("{name} {k}/{steps}"));
+            debug!("{name} {k}/{steps}");
         }
         if shutdown.is_triggered() { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
     }
@@ -117,13 +117,13 @@ fn stopped(shutdown: &Shutdown) -> Result<(), TrainError> {
 }
 
 /// `network.obs_norm = "demos"`: the networks' inputs scaled by D_E's observation statistics.
-fn scale_inputs(cfg: &Config, agent: &mut Agent, d_e: &ExpertBuffer, log: &mut dyn FnMut(&str)) {
+fn scale_inputs(cfg: &Config, agent: &mut Agent, d_e: &ExpertBuffer) {
     if cfg.network.obs_norm != ObsNorm::Demos {
         return;
     }
     let dim = d_e.obs_dim();
     let scale = InputScale::fit(d_e.episodes.iter().flat_map(|ep| ep.chunks_exact(dim)), dim);
-    log(&format!("network inputs scaled by D_E: std {:?}", scale.scale.iter().map(|s| format!("{s:.3}")).collect::<Vec<_>>()));
+    info!("network inputs scaled by D_E: std {:?}", scale.scale.iter().map(|s| format!("{s:.3}")).collect::<Vec<_>>());
     agent.set_input_scale(scale);
 }
 
@@ -134,23 +134,22 @@ fn rlfd_offline_stage(
     agent: &mut Agent,
     rng: &mut ChaCha8Rng,
     shutdown: &Shutdown,
-    log: &mut dyn FnMut(&str),
     phase: &mut dyn FnMut(Phase),
 ) -> Result<Offline, TrainError> {
     if cfg.rlfd.method == Rlfd::None {
         return Ok(Offline::default());
     }
-    let set = load_or_record_demos(cfg, log)?;
+    let set = load_or_record_demos(cfg)?;
     let d_e = ExpertBuffer::new(&set, cfg.demos.count, cfg.online.gamma, cfg.online.q_e_tail, rng);
-    scale_inputs(cfg, agent, &d_e, log);
-    log(&format!("D_E: {} transitions from {} demos in the replay buffer", d_e.len(), cfg.demos.count));
+    scale_inputs(cfg, agent, &d_e);
+    info!("D_E: {} transitions from {} demos in the replay buffer", d_e.len(), cfg.demos.count);
     let t0 = Instant::now();
     if cfg.rlfd.method == Rlfd::Awac {
         phase(Phase::PretrainCritic);
         let steps = cfg.offline.critic_steps;
-        let m = agent.pretrain_awac(&d_e, steps, cfg.offline.batch_size, rng, progress("pretrain-awac", steps, shutdown, log));
+        let m = agent.pretrain_awac(&d_e, steps, cfg.offline.batch_size, rng, progress("pretrain-awac", steps, shutdown));
         stopped(shutdown)?;
-        log(&format!("AWAC offline stage: {steps} updates, critic losses {:.4} {:.4}", m.critic_loss[0], m.critic_loss[1]));
+        info!("AWAC offline stage: {steps} updates, critic losses {:.4} {:.4}", m.critic_loss[0], m.critic_loss[1]);
     }
     Ok(Offline { expert: Some(d_e), threshold: None, seconds: t0.elapsed().as_secs_f64() })
 }

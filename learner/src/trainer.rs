@@ -25,6 +25,7 @@ use awet_common::tasks::{AnyEnv, Env};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
+use tracing::{info, info_span};
 
 use crate::agent::Agent;
 use crate::buffer::{AgentBuffer, Batch};
@@ -52,11 +53,11 @@ struct EpisodeLine {
     wall_seconds: f64,
 }
 
-/// Runs one training run into `run_dir`. `log` receives progress lines. A requested
+/// Runs one training run into `run_dir`, logging its progress (`tracing`). A requested
 /// `shutdown` stops it between episodes (or at the next gradient step of the offline stage):
 /// the episodes so far stay in `metrics.jsonl`, the policy is written, and the run ends with
 /// [`TrainError::Stopped`], without the final evaluation.
-pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown, log: &mut dyn FnMut(&str)) -> Result<Report, TrainError> {
+pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown) -> Result<Report, TrainError> {
     let mut out = RunDir::create(cfg, run_dir, Instant::now())?;
     let mut env = AnyEnv::new(cfg.task)?;
     let mut eval_env = AnyEnv::new(cfg.task)?;
@@ -66,7 +67,8 @@ pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown, log: &mut dyn FnMu
     let mut agent = Agent::new(cfg, obs_dim, act_dim);
     let t = cfg.online.episode_steps;
 
-    let Offline { expert, threshold, seconds: offline_seconds } = offline_stage(cfg, &mut agent, &mut rng, shutdown, log, &mut |_| {})?;
+    let Offline { expert, threshold, seconds: offline_seconds } = info_span!("offline").in_scope(|| offline_stage(cfg, &mut agent, &mut rng, shutdown, &mut |_| {}))?;
+    let _online = info_span!("online").entered();
     let spec = RolloutSpec {
         episode_steps: t,
         exploration_sigma: cfg.online.exploration_sigma,
@@ -83,7 +85,7 @@ pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown, log: &mut dyn FnMu
         // Where the offline stage leaves the policy: the learning curve's first point.
         let report = evaluate(&mut eval_env, &mut agent.policy(), cfg.eval.episodes, cfg.seed);
         out.eval_line(0, agent.updates(), &report)?;
-        log(&format!("after the offline stage: eval success {:.0}%, return {:.2}", 100.0 * report.success_rate, report.mean_return));
+        info!("after the offline stage: eval success {:.0}%, return {:.2}", 100.0 * report.success_rate, report.mean_return);
     }
     let max_attempts = cfg.online.max_attempts();
     let mut attempt = 0;
@@ -127,13 +129,13 @@ pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown, log: &mut dyn FnMu
         if line.kept && (kept % cfg.eval.every == 0) && kept < cfg.online.episodes {
             let report = evaluate(&mut eval_env, &mut agent.policy(), cfg.eval.episodes, cfg.seed);
             out.eval(kept, agent.updates(), &report)?;
-            log(&format!(
+            info!(
                 "episode {kept}/{} ({discarded} discarded): eval success {:.0}%, return {:.2}, {:.0} s",
                 cfg.online.episodes,
                 100.0 * report.success_rate,
                 report.mean_return,
                 out.elapsed()
-            ));
+            );
         }
     }
 
@@ -141,7 +143,7 @@ pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown, log: &mut dyn FnMu
     out.save_policy(&policy)?;
     if shutdown.is_triggered() {
         out.flush()?;
-        log(&format!("stopped on request: {kept} episodes kept, {discarded} discarded; policy written, no final evaluation; run directory {}", run_dir.display()));
+        info!("stopped on request: {kept} episodes kept, {discarded} discarded; policy written, no final evaluation; run directory {}", run_dir.display());
         return Err(TrainError::Stopped { kept: kept as u64 });
     }
     let fin = evaluate(&mut eval_env, &mut policy, cfg.eval.episodes, cfg.seed);
@@ -155,12 +157,12 @@ pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown, log: &mut dyn FnMu
         offline_seconds,
         ..Report::from_eval(cfg, &fin)
     })?;
-    log(&format!(
+    info!(
         "done: {kept} episodes kept, {discarded} discarded; success {:.0}%, return {:.2}; {:.0} s; run directory {}",
         100.0 * report.success_rate,
         report.mean_return,
         report.wall_seconds,
         run_dir.display()
-    ));
+    );
     Ok(report)
 }

@@ -49,10 +49,11 @@ pub fn learner(config: &str, run_dir: &Path, overrides: &[&str]) -> Learner {
     let mut all = vec!["actors.local=0".to_owned(), "service.listen=\"127.0.0.1:0\"".to_owned(), format!("demos.path=\"{}\"", demos.display())];
     all.extend(overrides.iter().map(|s| s.to_string()));
     let cfg = Config::load(&path, &all).unwrap_or_else(|e| panic!("{e}"));
+    verbose_logs();
     let dir = run_dir.to_owned();
     let thread = std::thread::Builder::new()
         .name("learner".into())
-        .spawn(move || service::run(&cfg, &dir, &Shutdown::new(), &mut |line| eprintln!("learner: {line}")).map_err(|e| e.to_string()))
+        .spawn(move || service::run(&cfg, &dir, &Shutdown::new()).map_err(|e| e.to_string()))
         .expect("learner thread");
     // The address the learner writes once it serves (bounded poll).
     let start = std::time::Instant::now();
@@ -77,6 +78,13 @@ pub fn actor(id: u32, url: &str, transport: &str) -> JoinHandle<Result<Summary, 
     let url = url.to_owned();
     std::thread::Builder::new()
         .name(format!("actor {id}"))
-        .spawn(move || join(&url, id, kind, None, Duration::from_secs(120), &Shutdown::new(), &mut |line| eprintln!("actor {id}: {line}")))
+        .spawn(move || join(&url, id, kind, None, Duration::from_secs(120), &Shutdown::new()))
         .expect("actor thread")
+}
+
+/// With `AWET_TEST_VERBOSE` set, the learner's and actors' logs go to stderr.
+fn verbose_logs() {
+    if std::env::var_os("AWET_TEST_VERBOSE").is_some() {
+        awet_common::cli::init_logs(awet_common::cli::LogFormat::Human);
+    }
 }

@@ -411,3 +411,34 @@ fn sigint_and_sigterm_stop_actors_and_the_learner_cleanly() {
     assert!(run_dir.join("policy.npz").exists(), "the policy was not written");
     assert!(!run_dir.join("report.json").exists(), "a stopped run has no final evaluation");
 }
+
+/// `--log-format json`: every line the learner writes to stderr is one JSON object with a level,
+/// a message and the open spans (the run's task and seed, the phase).
+#[test]
+fn json_logs_are_one_object_per_line() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let root = awet_tests::repo_root();
+    let mut cmd = std::process::Command::new(awet_tests::procs::bin("learner"));
+    cmd.current_dir(&root).arg("--config").arg(root.join("deploy/configs/pendulum.toml")).arg("--run-dir").arg(dir.path().join("run")).args(["--log-format", "json"]);
+    for s in ["online.episodes=1", "offline.critic_steps=10", "offline.actor_steps=10", "eval.episodes=2"] {
+        cmd.arg("--set").arg(s);
+    }
+    cmd.arg("--set").arg(format!("demos.path=\"{}\"", dir.path().join("demos.npz").display()));
+    let l = Proc::spawn("learner", cmd);
+    let stderr = l.stderr.clone();
+    let (ok, _) = l.finish(LIMIT);
+    assert!(ok, "the learner failed");
+    let lines: Vec<String> = stderr.lock().expect("lines").clone();
+    assert!(lines.len() >= 3, "{lines:?}");
+    let mut phases = std::collections::BTreeSet::new();
+    for line in &lines {
+        let v: Value = serde_json::from_str(line).unwrap_or_else(|e| panic!("not JSON ({e}): {line}"));
+        assert!(v["level"].is_string() && v["fields"]["message"].is_string(), "{v}");
+        assert_eq!(v["spans"][0]["name"], "run", "{v}");
+        assert_eq!(v["spans"][0]["task"], "pendulum", "{v}");
+        if let Some(p) = v["spans"][1]["name"].as_str() {
+            phases.insert(p.to_owned());
+        }
+    }
+    assert_eq!(phases.into_iter().collect::<Vec<_>>(), ["offline", "online"]);
+}

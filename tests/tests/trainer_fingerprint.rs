@@ -44,7 +44,7 @@ fn fingerprint(task: &str, demos: &Path) -> String {
     ];
     let cfg = Config::load(&repo_root().join(format!("deploy/configs/{task}.toml")), &overrides).expect("config");
     let run = dir.path().join("run");
-    trainer::run(&cfg, &run, &awet_common::shutdown::Shutdown::new(), &mut |_| {}).expect("training run");
+    trainer::run(&cfg, &run, &awet_common::shutdown::Shutdown::new()).expect("training run");
     let mut h = Sha256::new();
     for file in ["metrics.jsonl", "eval.jsonl"] {
         let text = std::fs::read_to_string(run.join(file)).unwrap_or_else(|e| panic!("{file}: {e}"));

@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use awet_actor::run::{join, Kind};
-use awet_common::cli::parse_args;
+use awet_common::cli::{init_logs, parse_args, LogFormat};
 use awet_common::shutdown::Shutdown;
 use clap::Parser;
 
@@ -30,6 +30,9 @@ struct Cli {
     /// How long to keep retrying an unreachable learner, seconds.
     #[arg(long, default_value_t = 300)]
     patience: u64,
+    /// The log's format on stderr: human (one line per event) or json (one object per event).
+    #[arg(long, value_enum, default_value = "human")]
+    log_format: LogFormat,
 }
 
 fn main() -> ExitCode {
@@ -37,24 +40,25 @@ fn main() -> ExitCode {
         Ok(cli) => cli,
         Err(code) => return code,
     };
+    init_logs(cli.log_format);
     let id = cli.id;
     // SIGINT or SIGTERM: stop after the current episode, say goodbye, print the summary, exit 0;
     // a second one ends the process at once.
-    let shutdown = match Shutdown::on_signals(move |signal| eprintln!("actor {id}: {signal}: stopping")) {
+    let shutdown = match Shutdown::on_signals(|signal| tracing::warn!("{signal}: stopping")) {
         Ok(s) => s,
         Err(e) => {
-            eprintln!("actor {id}: cannot install the signal handlers: {e}");
+            tracing::error!("cannot install the signal handlers: {e}");
             return ExitCode::from(1);
         }
     };
-    let result = join(&cli.learner, id, cli.transport, cli.episodes, Duration::from_secs(cli.patience), &shutdown, &mut |line| eprintln!("actor {id}: {line}"));
+    let result = join(&cli.learner, id, cli.transport, cli.episodes, Duration::from_secs(cli.patience), &shutdown);
     match result {
         Ok(summary) => {
             println!("{}", serde_json::to_string(&summary).unwrap_or_default());
             ExitCode::SUCCESS
         }
         Err(e) => {
-            eprintln!("actor {}: {e}", cli.id);
+            tracing::error!("{e}");
             ExitCode::from(1)
         }
     }

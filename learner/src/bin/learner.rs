@@ -9,7 +9,7 @@ use std::process::ExitCode;
 use awet_learner::config::{Config, LearnerMode};
 use awet_learner::error::TrainError;
 use awet_learner::{service, trainer};
-use awet_common::cli::parse_args;
+use awet_common::cli::{init_logs, parse_args, LogFormat};
 use awet_common::shutdown::Shutdown;
 use clap::Parser;
 
@@ -37,6 +37,9 @@ struct Cli {
     /// Print the config as resolved (file, overrides, defaults) and exit, without running.
     #[arg(long)]
     print_config: bool,
+    /// The log's format on stderr: human (one line per event) or json (one object per event).
+    #[arg(long, value_enum, default_value = "human")]
+    log_format: LogFormat,
 }
 
 fn main() -> ExitCode {
@@ -44,6 +47,7 @@ fn main() -> ExitCode {
         Ok(cli) => cli,
         Err(code) => return code,
     };
+    init_logs(cli.log_format);
     let mut overrides = cli.overrides.clone();
     if let Some(addr) = &cli.listen {
         overrides.push(format!("service.listen=\"{addr}\""));
@@ -65,22 +69,22 @@ fn main() -> ExitCode {
     let run_dir = cli.run_dir.unwrap_or_else(|| service::default_run_dir(&cfg));
     // SIGINT or SIGTERM: a clean stop (the metrics so far and the policy are written); a second
     // one ends the process at once.
-    let shutdown = match Shutdown::on_signals(|signal| eprintln!("learner: {signal}: stopping")) {
+    let shutdown = match Shutdown::on_signals(|signal| tracing::warn!("{signal}: stopping")) {
         Ok(s) => s,
         Err(e) => {
-            eprintln!("learner: cannot install the signal handlers: {e}");
+            tracing::error!("cannot install the signal handlers: {e}");
             return ExitCode::from(1);
         }
     };
-    let mut log = |line: &str| eprintln!("learner: {line}");
+    let _run = tracing::info_span!("run", task = %cfg.task, seed = cfg.seed).entered();
     let result = match cfg.mode() {
-        LearnerMode::InProcess => trainer::run(&cfg, &run_dir, &shutdown, &mut log),
-        LearnerMode::Service => service::run(&cfg, &run_dir, &shutdown, &mut log),
+        LearnerMode::InProcess => trainer::run(&cfg, &run_dir, &shutdown),
+        LearnerMode::Service => service::run(&cfg, &run_dir, &shutdown),
     };
     match result {
         Ok(_) | Err(TrainError::Stopped { .. }) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("learner: {e}");
+            tracing::error!("{e}");
             ExitCode::from(1)
         }
     }

@@ -5,6 +5,7 @@ use std::sync::Arc;
 use awet_common::eval::{evaluate, EvalReport};
 use awet_common::mlp::MlpPolicy;
 use awet_common::tasks::AnyEnv;
+use tracing::info;
 
 use crate::config::Config;
 use crate::error::TrainError;
@@ -85,15 +86,15 @@ impl Evaluator {
 /// Writes a periodic evaluation to the run directory and the log (episode 0: the one after the
 /// offline stage, which, as in the single-process trainer, does not count for
 /// `first_episode_at_95`).
-pub(super) fn log_eval(shared: &Shared, out: &mut RunDir, budget: u64, (kept, updates, report): (u64, u64, EvalReport), log: &mut dyn FnMut(&str)) -> Result<(), TrainError> {
+pub(super) fn log_eval(shared: &Shared, out: &mut RunDir, budget: u64, (kept, updates, report): (u64, u64, EvalReport)) -> Result<(), TrainError> {
     if kept == 0 {
         out.eval_line(0, updates, &report)?;
-        log(&format!("after the offline stage: eval success {:.0}%, return {:.2}", 100.0 * report.success_rate, report.mean_return));
+        info!("after the offline stage: eval success {:.0}%, return {:.2}", 100.0 * report.success_rate, report.mean_return);
         return Ok(());
     }
     out.eval(kept as usize, updates, &report)?;
     let st = shared.status();
-    log(&format!(
+    info!(
         "episode {kept}/{budget} ({} discarded by actors): eval success {:.0}%, return {:.2}; {} updates, policy v{}, max lag {}; {:.0} s",
         st.episodes_discarded,
         100.0 * report.success_rate,
@@ -102,6 +103,6 @@ pub(super) fn log_eval(shared: &Shared, out: &mut RunDir, budget: u64, (kept, up
         st.policy_version,
         st.max_lag,
         out.elapsed()
-    ));
+    );
     Ok(())
 }

@@ -34,6 +34,7 @@ use awet_common::shutdown::Shutdown;
 use awet_proto::v1 as pb;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use tracing::{info, info_span};
 
 use crate::agent::Agent;
 use crate::buffer::Batch;
@@ -54,7 +55,7 @@ use state::{metrics_line, IngestLine, Work};
 /// Runs the learner as a service: offline stage, serve, train until the budget is kept, write
 /// the run directory, tell the actors to stop. A requested `shutdown` ends the run early and
 /// cleanly (see [`finish_stopped`]) with [`TrainError::Stopped`].
-pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown, log: &mut dyn FnMut(&str)) -> Result<Report, TrainError> {
+pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown) -> Result<Report, TrainError> {
     let start = Instant::now();
     let mut out = RunDir::create(cfg, run_dir, start)?;
     let env = AnyEnv::new(cfg.task)?;
@@ -64,10 +65,11 @@ pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown, log: &mut dyn FnMu
     let mut service = Service::start(cfg, obs_dim, act_dim, start, shutdown)?;
     let (shared, bound) = (service.shared.clone(), service.bound);
     write_address(run_dir, bound)?;
-    log(&format!("serving on {bound} (gRPC{})", if cfg.service.shm { " and shared memory" } else { "" }));
+    info!("serving on {bound} (gRPC{})", if cfg.service.shm { " and shared memory" } else { "" });
 
     // The offline stage, with status served (its phases show); registration opens after it.
-    let Offline { expert, threshold, seconds: offline_seconds } = offline_stage(cfg, &mut agent, &mut rng, shutdown, log, &mut |p| shared.lock().phase = p)?;
+    let Offline { expert, threshold, seconds: offline_seconds } =
+        info_span!("offline").in_scope(|| offline_stage(cfg, &mut agent, &mut rng, shutdown, &mut |p| shared.lock().phase = p))?;
     let mut reply = register_reply(cfg, obs_dim, act_dim, bound.port());
     if let Some(et) = early_termination(cfg, expert.as_ref(), threshold, obs_dim) {
         reply.early_termination = true;
@@ -83,6 +85,7 @@ pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown, log: &mut dyn FnMu
     let broadcast = &mut service.broadcast;
 
     // The trainer loop.
+    let _online = info_span!("online").entered();
     let mut eval_env = AnyEnv::new(cfg.task)?;
     let (mut batch_a, mut batch_e) = (Batch::default(), Batch::default());
     let t = cfg.online.episode_steps as u64;
@@ -97,7 +100,7 @@ pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown, log: &mut dyn FnMu
         evaluator.submit(0, agent.updates(), agent.policy());
     }
     loop {
-        match shared.wait_for_work(broadcast.since > 0, log) {
+        match shared.wait_for_work(broadcast.since > 0) {
             Work::Update => {}
             Work::Publish => {
                 broadcast.next(&shared, &agent.policy(), agent.updates());
@@ -130,7 +133,7 @@ pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown, log: &mut dyn FnMu
             }
         }
         for done in evaluator.finished() {
-            log_eval(&shared, &mut out, budget, done?, log)?;
+            log_eval(&shared, &mut out, budget, done?)?;
         }
     }
     let stopped = shared.lock().stop_requested;
@@ -138,7 +141,7 @@ pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown, log: &mut dyn FnMu
         evaluator.abandon();
     } else {
         for done in evaluator.finish() {
-            log_eval(&shared, &mut out, budget, done?, log)?;
+            log_eval(&shared, &mut out, budget, done?)?;
         }
     }
     // Episodes whose updates finished with the last one.
@@ -152,7 +155,7 @@ pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown, log: &mut dyn FnMu
     let mut policy = agent.policy();
     out.save_policy(&policy)?;
     if stopped {
-        return finish_stopped(service, &mut out, &policy, agent.updates(), log);
+        return finish_stopped(service, &mut out, &policy, agent.updates());
     }
     let fin = evaluate(&mut eval_env, &mut policy, cfg.eval.episodes, cfg.seed);
     let (kept, discarded) = {
@@ -175,13 +178,13 @@ pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown, log: &mut dyn FnMu
         ..Report::from_eval(cfg, &fin)
     })?;
     std::fs::write(run_dir.join("status.json"), awet_proto::status_json(&shared.status())).map_err(io_error(run_dir))?;
-    log(&format!(
+    info!(
         "done: {kept} episodes kept, {discarded} discarded by actors; success {:.0}%, return {:.2}; {:.0} s; run directory {}",
         100.0 * report.success_rate,
         report.mean_return,
         report.wall_seconds,
         run_dir.display()
-    ));
+    );
     service.stop();
     Ok(report)
 }
@@ -201,7 +204,7 @@ const GOODBYES_STOPPED: Duration = Duration::from_secs(2);
 /// `done`), waits briefly for their goodbyes, writes `status.json` (phase `stopped`) beside the
 /// metrics and the policy already written, and stops serving. No final evaluation, no
 /// `report.json`: the run did not reach its budget.
-fn finish_stopped(service: Service, out: &mut RunDir, policy: &MlpPolicy, updates: u64, log: &mut dyn FnMut(&str)) -> Result<Report, TrainError> {
+fn finish_stopped(service: Service, out: &mut RunDir, policy: &MlpPolicy, updates: u64) -> Result<Report, TrainError> {
     let shared = service.shared.clone();
     let (kept, discarded) = {
         let mut st = shared.lock();
@@ -215,7 +218,7 @@ fn finish_stopped(service: Service, out: &mut RunDir, policy: &MlpPolicy, update
     shared.wait_for_goodbyes(GOODBYES_STOPPED);
     out.flush()?;
     std::fs::write(out.path().join("status.json"), awet_proto::status_json(&shared.status())).map_err(io_error(out.path()))?;
-    log(&format!("stopped on request: {kept} episodes kept, {discarded} discarded by actors; policy written, no final evaluation; run directory {}", out.path().display()));
+    info!("stopped on request: {kept} episodes kept, {discarded} discarded by actors; policy written, no final evaluation; run directory {}", out.path().display());
     service.stop();
     Err(TrainError::Stopped { kept })
 }

@@ -16,6 +16,7 @@ use iceoryx2::prelude::*;
 
 use super::ingest::{Incoming, Reject};
 use super::state::Shared;
+use tracing::warn;
 
 /// Serves until the process ends. `ready` hears whether the services could be made.
 pub fn serve(
@@ -61,7 +62,7 @@ pub fn serve(
                 };
                 match result {
                     Ok(()) | Err(Reject::Done) => {}
-                    Err(e) => eprintln!("learner: shared memory: rejected: {e}"),
+                    Err(e) => warn!("shared memory: rejected: {e}"),
                 }
             }
         });
@@ -73,7 +74,7 @@ pub fn serve(
             if last_connect.elapsed() > Duration::from_millis(10) {
                 last_connect = std::time::Instant::now();
                 if let Err(e) = publisher.update_connections() {
-                    eprintln!("learner: shared-memory weights connections: {e:?}");
+                    warn!("shared-memory weights connections: {e:?}");
                 }
             }
             // Only the newest weights matter. After the final ones the thread keeps reading
@@ -86,7 +87,7 @@ pub fn serve(
             if let Some(w) = newest {
                 busy = true;
                 if let Err(e) = publish(&publisher, &w) {
-                    eprintln!("learner: shared-memory weights v{}: {e}", w.version);
+                    warn!("shared-memory weights v{}: {e}", w.version);
                 }
             }
             if pending.is_none() {
@@ -103,7 +104,7 @@ pub fn serve(
                         });
                     }
                     Ok(None) => {}
-                    Err(e) => eprintln!("learner: shared-memory receive: {e:?}"),
+                    Err(e) => warn!("shared-memory receive: {e:?}"),
                 }
             }
             if let Some(m) = pending.take() {
@@ -121,7 +122,7 @@ pub fn serve(
             if !busy
                 && let Err(e) = ready.timed_wait(|_| {}, Duration::from_millis(1))
             {
-                eprintln!("learner: shared-memory event: {e:?}");
+                warn!("shared-memory event: {e:?}");
                 std::thread::sleep(Duration::from_millis(1));
             }
         }

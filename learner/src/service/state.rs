@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 use awet_proto::v1 as pb;
 use serde::Serialize;
 use tokio::sync::watch;
+use tracing::{info, warn};
 
 use crate::agent::UpdateMetrics;
 use crate::buffer::AgentBuffer;
@@ -297,12 +298,12 @@ impl Shared {
 
     /// Waits until an update is due (the trainer never runs ahead of its data), the trainer has
     /// caught up with updates not yet published (`unpublished`), or the run is over.
-    pub(super) fn wait_for_work(&self, unpublished: bool, log: &mut dyn FnMut(&str)) -> Work {
+    pub(super) fn wait_for_work(&self, unpublished: bool) -> Work {
         let budget = self.cfg.online.episodes as u64;
         let mut st = self.lock();
         loop {
             if st.stop_requested {
-                log("stopping: a stop was requested");
+                info!("stopping: a stop was requested");
                 return Work::Stop;
             }
             if st.updates < self.update_target(st.steps_kept) {
@@ -313,7 +314,7 @@ impl Shared {
             }
             // The single-process trainer's cap on attempts.
             if st.episodes_kept + st.episodes_discarded >= self.cfg.online.max_attempts() as u64 {
-                log(&format!("stopping: {} episodes kept and {} discarded by ET, the cap of {} attempts", st.episodes_kept, st.episodes_discarded, self.cfg.online.max_attempts()));
+                warn!("stopping: {} episodes kept and {} discarded by ET, the cap of {} attempts", st.episodes_kept, st.episodes_discarded, self.cfg.online.max_attempts());
                 return Work::Stop;
             }
             // Caught up: publish (so actors, the lockstep one in particular, get the newest),
