@@ -177,7 +177,7 @@ pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown) -> Result<Report, 
         offline_seconds,
         ..Report::from_eval(cfg, &fin)
     })?;
-    std::fs::write(run_dir.join("status.json"), awet_proto::status_json(&shared.status())).map_err(io_error(run_dir))?;
+    write_status(&shared, run_dir)?;
     info!(
         "done: {kept} episodes kept, {discarded} discarded by actors; success {:.0}%, return {:.2}; {:.0} s; run directory {}",
         100.0 * report.success_rate,
@@ -187,6 +187,11 @@ pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown) -> Result<Report, 
     );
     service.stop();
     Ok(report)
+}
+
+/// Writes the final status reply to `RUN_DIR/status.json`.
+fn write_status(shared: &Shared, run_dir: &Path) -> Result<(), TrainError> {
+    std::fs::write(run_dir.join("status.json"), awet_proto::status_json(&shared.status())).map_err(io_error(run_dir))
 }
 
 /// Writes the bound address to `RUN_DIR/address` (one line, `IP:PORT`), by a rename, so a
@@ -217,7 +222,7 @@ fn finish_stopped(service: Service, out: &mut RunDir, policy: &MlpPolicy, update
     service.broadcast.send(&shared, policy, version, updates, true);
     shared.wait_for_goodbyes(GOODBYES_STOPPED);
     out.flush()?;
-    std::fs::write(out.path().join("status.json"), awet_proto::status_json(&shared.status())).map_err(io_error(out.path()))?;
+    write_status(&shared, out.path())?;
     info!("stopped on request: {kept} episodes kept, {discarded} discarded by actors; policy written, no final evaluation; run directory {}", out.path().display());
     service.stop();
     Err(TrainError::Stopped { kept })
