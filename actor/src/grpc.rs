@@ -5,13 +5,14 @@
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
+use awet_common::protocol::{ActorMessage, Assignment, Discarded, Registration, Rollout, Shape, TransportKind, Weights};
 use awet_proto::v1 as pb;
 use awet_proto::v1::learner_client::LearnerClient;
 use tokio::runtime::Handle;
 use tokio::sync::{mpsc, Notify};
 use tonic::transport::{Channel, Endpoint};
 
-use crate::transport::{rollout_to_wire, weights_from_wire, Flow, Shipment, Transport, Weights};
+use crate::transport::{Flow, Transport};
 use tracing::warn;
 
 /// The largest message either side accepts, matching the learner's default.
@@ -36,15 +37,20 @@ pub async fn connect(url: &str, patience: Duration) -> Result<LearnerClient<Chan
     }
 }
 
-/// Registers, retrying while the learner is unreachable or still in its offline stage.
-pub async fn register(url: &str, actor_id: u32, transport: &str, patience: Duration) -> Result<(LearnerClient<Channel>, pb::RegisterReply), String> {
+/// Registers, retrying while the learner is unreachable or still in its offline stage; the
+/// reply is checked ([`Assignment`]'s conversion) before anything uses it.
+pub async fn register(url: &str, actor_id: u32, transport: TransportKind, patience: Duration) -> Result<(LearnerClient<Channel>, Assignment), String> {
     let start = tokio::time::Instant::now();
     let mut wait = Duration::from_millis(100);
+    let request = pb::RegisterRequest::from(&Registration { actor: actor_id, transport });
     loop {
         let left = patience.saturating_sub(start.elapsed());
         let mut client = connect(url, left).await?;
-        match client.register(pb::RegisterRequest { actor_id, transport: transport.to_owned() }).await {
-            Ok(r) => return Ok((client, r.into_inner())),
+        match client.register(request.clone()).await {
+            Ok(r) => {
+                let assigned = Assignment::try_from(r.into_inner()).map_err(|e| format!("the registration reply of {url}: {e}"))?;
+                return Ok((client, assigned));
+            }
             Err(s) if matches!(s.code(), tonic::Code::Unavailable | tonic::Code::Unknown) && start.elapsed() < patience => {}
             Err(s) => return Err(format!("registering with {url}: {}", s.message())),
         }
@@ -77,7 +83,7 @@ const RENEW_SILENT: Duration = Duration::from_secs(3);
 /// subscription is renewed when it ends or fails (each reason logged through `poll`), when the
 /// learner's acks show it has fallen behind ([`WeightsFeed::learner_at`]), and after
 /// [`RENEW_SILENT`] without a message.
-pub fn spawn_weights(handle: &Handle, url: String, actor_id: u32, obs_dim: usize, act_dim: usize, patience: Duration) -> WeightsFeed {
+pub fn spawn_weights(handle: &Handle, url: String, actor_id: u32, shape: Shape, patience: Duration) -> WeightsFeed {
     let latest = Arc::new(Mutex::new(Latest { weights: None, fresh: false, error: None, heard: std::time::Instant::now() }));
     let renew = Arc::new(Notify::new());
     let (shared, kick) = (latest.clone(), renew.clone());
@@ -100,7 +106,7 @@ pub fn spawn_weights(handle: &Handle, url: String, actor_id: u32, obs_dim: usize
                             () = tokio::time::sleep(RENEW_SILENT) => break String::new(),
                         };
                         match next {
-                            Ok(Some(w)) => match weights_from_wire(&w, obs_dim, act_dim) {
+                            Ok(Some(w)) => match checked_weights(w, shape) {
                                 Ok(w) => {
                                     let done = w.done;
                                     let mut l = lock(&shared);
@@ -114,7 +120,7 @@ pub fn spawn_weights(handle: &Handle, url: String, actor_id: u32, obs_dim: usize
                                         return;
                                     }
                                 }
-                                Err(e) => lock(&shared).error = Some(format!("weights v{} refused: {e}", w.version)),
+                                Err(e) => lock(&shared).error = Some(format!("weights refused: {e}")),
                             },
                             Ok(None) => break "the learner ended it".to_owned(),
                             Err(s) => break s.message().to_owned(),
@@ -131,6 +137,13 @@ pub fn spawn_weights(handle: &Handle, url: String, actor_id: u32, obs_dim: usize
         }
     });
     WeightsFeed { latest, renew }
+}
+
+/// Wire weights converted and checked against the task's sizes.
+fn checked_weights(w: pb::PolicyWeights, shape: Shape) -> Result<Weights, awet_common::protocol::WireError> {
+    let w = Weights::try_from(w)?;
+    w.check(shape.obs_dim, shape.act_dim)?;
+    Ok(w)
 }
 
 fn lock(m: &Mutex<Latest>) -> std::sync::MutexGuard<'_, Latest> {
@@ -200,7 +213,7 @@ impl GrpcTransport {
     fn open(&mut self) -> Result<(), String> {
         let (url, id, patience) = (self.url.clone(), self.actor_id, self.patience);
         let stream = self.handle.block_on(async move {
-            let (mut client, _) = register(&url, id, "grpc", patience).await?;
+            let (mut client, _) = register(&url, id, TransportKind::Grpc, patience).await?;
             let (tx, rx) = mpsc::channel(2);
             let acks = client
                 .submit_rollouts(tokio_stream::wrappers::ReceiverStream::new(rx))
@@ -258,18 +271,16 @@ impl GrpcTransport {
 }
 
 impl Transport for GrpcTransport {
-    fn ship(&mut self, s: &Shipment<'_>) -> Result<Flow, String> {
-        self.send(pb::ActorMessage { kind: Some(pb::actor_message::Kind::Rollout(rollout_to_wire(s))) })
+    fn ship(&mut self, r: &Rollout) -> Result<Flow, String> {
+        self.send(pb::ActorMessage { kind: Some(pb::actor_message::Kind::Rollout(r.into())) })
     }
 
-    fn discarded(&mut self, actor_id: u32, count: u64, through: u64) -> Result<Flow, String> {
-        self.send(pb::ActorMessage { kind: Some(pb::actor_message::Kind::Discarded(pb::Discarded { actor_id, count, last: false, through_episode: through })) })
-    }
-
-    fn last(&mut self, actor_id: u32, discarded: u64, through: u64) -> Result<(), String> {
-        // The learner may be gone already: do not wait long for it.
-        self.patience = self.patience.min(Duration::from_secs(3));
-        self.send(pb::ActorMessage { kind: Some(pb::actor_message::Kind::Discarded(pb::Discarded { actor_id, count: discarded, last: true, through_episode: through })) }).map(|_| ())
+    fn report(&mut self, d: &Discarded) -> Result<Flow, String> {
+        if d.last {
+            // The learner may be gone already: do not wait long for it.
+            self.patience = self.patience.min(Duration::from_secs(3));
+        }
+        self.send(pb::ActorMessage::from(&ActorMessage::Discarded(*d)))
     }
 
     fn poll_weights(&mut self) -> Option<Weights> {

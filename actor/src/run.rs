@@ -5,10 +5,10 @@
 use std::time::{Duration, Instant};
 
 use awet_common::policy::{episode_seed, SeedStream};
-use awet_common::rollout::{roll_out, EarlyTermination, Episode, RolloutScratch, RolloutSpec};
+use awet_common::protocol::{Assignment, Discarded, Rollout, RolloutId, Shape, Weights};
+use awet_common::rollout::{roll_out, Episode, RolloutScratch};
 use awet_common::shutdown::Shutdown;
-use awet_common::tasks::{AnyEnv, TaskName};
-use awet_proto::v1 as pb;
+use awet_common::tasks::{AnyEnv, Env};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
@@ -16,7 +16,7 @@ use tracing::{info, info_span, warn};
 
 use crate::grpc::{register, spawn_weights, GrpcTransport};
 use crate::shm::ShmTransport;
-use crate::transport::{Flow, Shipment, Transport, Weights};
+use crate::transport::{Flow, Transport};
 
 /// Discards are reported at least every this many.
 const DISCARD_REPORT: u64 = 20;
@@ -39,22 +39,7 @@ pub struct Summary {
 }
 
 /// How rollouts and weights travel.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum Kind {
-    /// gRPC, any host.
-    Grpc,
-    /// iceoryx2 shared memory, same host.
-    Shm,
-}
-
-impl Kind {
-    pub fn name(self) -> &'static str {
-        match self {
-            Kind::Grpc => "grpc",
-            Kind::Shm => "shm",
-        }
-    }
-}
+pub use awet_common::protocol::TransportKind as Kind;
 
 /// Registers with the learner at `learner` (retrying for `patience`), opens the transport and
 /// runs the actor's loop until the learner finishes or `shutdown` is requested.
@@ -64,7 +49,7 @@ pub fn join(learner: &str, actor_id: u32, kind: Kind, max_episodes: Option<u64>,
     let _actor = info_span!("actor", id = actor_id, transport = name).entered();
     let registered = rt.block_on(async {
         tokio::select! {
-            r = register(learner, actor_id, name, patience) => Some(r),
+            r = register(learner, actor_id, kind, patience) => Some(r),
             () = shutdown.wait() => None,
         }
     });
@@ -72,29 +57,16 @@ pub fn join(learner: &str, actor_id: u32, kind: Kind, max_episodes: Option<u64>,
         info!("stopped on request before registering");
         return Ok(Summary { id: actor_id, transport: name.to_owned(), stopped: true, ..Summary::default() });
     };
-    let (_, reply) = registered?;
-    info!("registered with {learner} ({}, {name} transport, policy v{})", reply.task, reply.policy_version);
+    let (_, assigned) = registered?;
+    info!("registered with {learner} ({}, {name} transport, policy v{})", assigned.task, assigned.policy_version);
     let mut transport: Box<dyn Transport> = match kind {
         Kind::Grpc => {
-            let feed = spawn_weights(rt.handle(), learner.to_owned(), actor_id, reply.obs_dim as usize, reply.act_dim as usize, patience);
+            let feed = spawn_weights(rt.handle(), learner.to_owned(), actor_id, assigned.shape, patience);
             Box::new(GrpcTransport::new(rt.handle().clone(), learner, actor_id, feed, patience))
         }
-        Kind::Shm => Box::new(ShmTransport::open(&reply, patience)?),
+        Kind::Shm => Box::new(ShmTransport::open(&assigned, patience)?),
     };
-    run(actor_id, name, &reply, transport.as_mut(), max_episodes, shutdown)
-}
-
-/// The rollout spec the learner's registration describes.
-pub fn spec_from_reply(r: &pb::RegisterReply) -> RolloutSpec {
-    RolloutSpec {
-        episode_steps: r.episode_steps as usize,
-        exploration_sigma: r.exploration_sigma,
-        early_termination: r.early_termination.then(|| EarlyTermination {
-            s_th: r.s_th,
-            band: usize::try_from(r.dtw_band).ok(),
-            prefixes: r.expert_prefixes.iter().map(|p| p.observations.iter().map(|&v| v as f64).collect()).collect(),
-        }),
-    }
+    run(actor_id, name, &assigned, transport.as_mut(), max_episodes, shutdown)
 }
 
 /// Runs until the learner finishes (or `max_episodes` episodes were rolled out, or `shutdown`
@@ -102,14 +74,17 @@ pub fn spec_from_reply(r: &pb::RegisterReply) -> RolloutSpec {
 pub fn run(
     actor_id: u32,
     transport_name: &str,
-    reply: &pb::RegisterReply,
+    reply: &Assignment,
     transport: &mut dyn Transport,
     max_episodes: Option<u64>,
     shutdown: &Shutdown,
 ) -> Result<Summary, String> {
-    let task: TaskName = reply.task.parse().map_err(|e| format!("learner's task: {e}"))?;
-    let mut env = AnyEnv::new(task).map_err(|e| e.to_string())?;
-    let spec = spec_from_reply(reply);
+    let mut env = AnyEnv::new(reply.task).map_err(|e| e.to_string())?;
+    let task_shape = Shape { steps: reply.shape.steps, obs_dim: env.spec().obs_dim, act_dim: env.spec().act_dim() };
+    if task_shape != reply.shape {
+        return Err(format!("the learner assigns {} with {:?}, but that task has {:?} here", reply.task, reply.shape, task_shape));
+    }
+    let spec = reply.rollout_spec();
     let mut summary = Summary { id: actor_id, transport: transport_name.to_owned(), ..Summary::default() };
     let mut rng = ChaCha8Rng::seed_from_u64(reply.run_seed ^ ((actor_id as u64 + 1) << 32) ^ reply.next_episode);
     let (mut scratch, mut episode) = (RolloutScratch::default(), Episode::default());
@@ -122,7 +97,7 @@ pub fn run(
         }
         if shutdown.is_triggered() {
             summary.stopped = true;
-            transport.last(actor_id, 0, reply.next_episode.saturating_sub(1))?;
+            transport.report(&Discarded { actor: actor_id, count: 0, through: reply.next_episode.saturating_sub(1), last: true })?;
             return Ok(summary);
         }
         if start.elapsed() > Duration::from_secs(120) {
@@ -173,22 +148,15 @@ pub fn run(
             summary.discarded += 1;
             unreported += 1;
             if unreported >= DISCARD_REPORT {
-                let f = transport.discarded(actor_id, unreported, index)?;
+                let f = transport.report(&Discarded { actor: actor_id, count: unreported, through: index, last: false })?;
                 unreported = 0;
                 f
             } else {
                 Flow::Continue
             }
         } else {
-            let s = Shipment {
-                actor_id,
-                episode: index,
-                episode_seed: seed,
-                policy_version: current.version,
-                discarded_since_last: unreported,
-                data: &episode,
-            };
-            let f = transport.ship(&s)?;
+            let id = RolloutId { actor: actor_id, episode: index, episode_seed: seed, policy_version: current.version, discarded_since_last: unreported };
+            let f = transport.ship(&Rollout::from_episode(id, &episode))?;
             unreported = 0;
             summary.kept += 1;
             last_kept_version = Some(current.version);
@@ -208,7 +176,7 @@ pub fn run(
         }
     }
     // Goodbye, with the discards not yet reported (the learner counts them either way).
-    if let Err(e) = transport.last(actor_id, unreported, index.saturating_sub(1)) {
+    if let Err(e) = transport.report(&Discarded { actor: actor_id, count: unreported, through: index.saturating_sub(1), last: true }) {
         warn!("could not say goodbye: {e}");
     }
     Ok(summary)

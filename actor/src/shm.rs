@@ -2,14 +2,14 @@
 //! `#[repr(C)]` header; weights from the learner's history-1 service. The publisher retries a
 //! full learner queue until delivered (backpressure); nothing is dropped.
 
-use awet_proto::shm::{self, RolloutHeader, KIND_DISCARDED, KIND_LAST, KIND_ROLLOUT};
-use awet_proto::v1 as pb;
 use std::time::{Duration, Instant};
 
+use awet_common::protocol::{Assignment, Discarded, Rollout, Shape, Weights};
+use awet_proto::shm::{self, RolloutHeader};
 use iceoryx2::prelude::*;
-
-use crate::transport::{weights_from_wire, Flow, Shipment, Transport, Weights};
 use tracing::warn;
+
+use crate::transport::{Flow, Transport};
 
 /// The shared-memory transport.
 pub struct ShmTransport {
@@ -18,8 +18,7 @@ pub struct ShmTransport {
     /// Wakes the learner's reader after each sample.
     ready: iceoryx2::port::notifier::Notifier<ipc::Service>,
     weights: shm::WeightsSubscriber,
-    obs_dim: usize,
-    act_dim: usize,
+    shape: Shape,
     done: bool,
     buffer: Vec<f32>,
     patience: Duration,
@@ -34,19 +33,20 @@ impl std::fmt::Debug for ShmTransport {
 impl ShmTransport {
     /// Opens the learner's services (named in its registration reply). A learner that takes no
     /// rollout from its queue for `patience` is taken for dead: the send fails.
-    pub fn open(reply: &pb::RegisterReply, patience: Duration) -> Result<Self, String> {
-        if reply.shm_rollouts.is_empty() {
+    pub fn open(assigned: &Assignment, patience: Duration) -> Result<Self, String> {
+        let Some(services) = &assigned.shm else {
             return Err("the learner offers no shared-memory transport".into());
-        }
-        let (t, o, a) = (reply.episode_steps as usize, reply.obs_dim as usize, reply.act_dim as usize);
+        };
+        let shape = assigned.shape;
+        let len = shm::rollout_len(shape.steps, shape.obs_dim, shape.act_dim).ok_or("the assigned rollout size overflows")?;
         let node = {
             set_log_level(LogLevel::Error);
             NodeBuilder::new().create::<ipc::Service>()
         }.map_err(|e| format!("iceoryx2 node: {e:?}"))?;
-        let rollouts = shm::actor_rollouts(&node, &reply.shm_rollouts, shm::rollout_len(t, o, a), patience)?;
-        let ready = shm::actor_ready(&node, &reply.shm_rollouts)?;
-        let weights = shm::actor_weights(&node, &reply.shm_weights)?;
-        Ok(ShmTransport { _node: node, rollouts, ready, weights, obs_dim: o, act_dim: a, done: false, buffer: Vec::new(), patience })
+        let rollouts = shm::actor_rollouts(&node, &services.rollouts, len, patience)?;
+        let ready = shm::actor_ready(&node, &services.rollouts)?;
+        let weights = shm::actor_weights(&node, &services.weights)?;
+        Ok(ShmTransport { _node: node, rollouts, ready, weights, shape, done: false, buffer: Vec::new(), patience })
     }
 
     /// Sends one sample, and again until the learner's subscriber has it: a send that reached
@@ -77,36 +77,14 @@ impl ShmTransport {
 }
 
 impl Transport for ShmTransport {
-    fn ship(&mut self, s: &Shipment<'_>) -> Result<Flow, String> {
-        let d = s.data;
-        self.buffer.clear();
-        for v in [&d.obs, &d.act, &d.rew, &d.next_obs] {
-            self.buffer.extend(v.iter().map(|&x| x as f32));
-        }
-        self.send(RolloutHeader {
-            kind: KIND_ROLLOUT,
-            actor_id: s.actor_id,
-            episode: s.episode,
-            episode_seed: s.episode_seed,
-            policy_version: s.policy_version,
-            discarded_since_last: s.discarded_since_last,
-            steps: d.steps as u32,
-            obs_dim: self.obs_dim as u32,
-            act_dim: self.act_dim as u32,
-            kept: d.kept as u32,
-            dtw: d.dtw.unwrap_or(-1.0),
-            episode_return: d.episode_return,
-        })
+    fn ship(&mut self, r: &Rollout) -> Result<Flow, String> {
+        let header = shm::rollout_sample(r, &mut self.buffer);
+        self.send(header)
     }
 
-    fn discarded(&mut self, actor_id: u32, count: u64, through: u64) -> Result<Flow, String> {
+    fn report(&mut self, d: &Discarded) -> Result<Flow, String> {
         self.buffer.clear();
-        self.send(RolloutHeader { kind: KIND_DISCARDED, actor_id, episode: through, discarded_since_last: count, ..RolloutHeader::default() })
-    }
-
-    fn last(&mut self, actor_id: u32, discarded: u64, through: u64) -> Result<(), String> {
-        self.buffer.clear();
-        self.send(RolloutHeader { kind: KIND_LAST, actor_id, episode: through, discarded_since_last: discarded, ..RolloutHeader::default() }).map(|_| ())
+        self.send(shm::discarded_header(d))
     }
 
     fn poll_weights(&mut self) -> Option<Weights> {
@@ -114,33 +92,13 @@ impl Transport for ShmTransport {
         loop {
             match self.weights.receive() {
                 Ok(Some(sample)) => {
-                    let h = *sample.user_header();
-                    let payload = sample.payload();
-                    let n = (h.layers as usize).min(shm::MAX_LAYERS);
-                    let mut layers = Vec::with_capacity(n);
-                    let mut at = 0;
-                    for i in 0..n {
-                        let (n_in, n_out) = (h.sizes[i] as usize, h.sizes[i + 1] as usize);
-                        let end = at + n_in * n_out + n_out;
-                        if end > payload.len() {
-                            warn!("shared-memory weights v{} are shorter than their header says", h.version);
-                            break;
-                        }
-                        layers.push(pb::Layer {
-                            inputs: n_in as u32,
-                            outputs: n_out as u32,
-                            weight: payload[at..at + n_in * n_out].to_vec(),
-                            bias: payload[at + n_in * n_out..end].to_vec(),
-                        });
-                        at = end;
-                    }
-                    let w = pb::PolicyWeights { version: h.version, updates: h.updates, layers, done: h.done != 0, gaussian: h.gaussian != 0 };
-                    match weights_from_wire(&w, self.obs_dim, self.act_dim) {
+                    let checked = shm::weights_from_sample(sample.user_header(), sample.payload()).and_then(|w| w.check(self.shape.obs_dim, self.shape.act_dim).map(|()| w));
+                    match checked {
                         Ok(w) => {
                             self.done |= w.done;
                             newest = Some(w);
                         }
-                        Err(e) => warn!("{e}"),
+                        Err(e) => warn!("shared-memory weights refused: {e}"),
                     }
                 }
                 Ok(None) => return newest,

@@ -3,6 +3,7 @@
 use std::time::Duration;
 
 use anyhow::Context;
+use awet_common::protocol::Status;
 use awet_proto::v1::learner_client::LearnerClient;
 use awet_proto::v1::StatusRequest;
 
@@ -22,8 +23,9 @@ pub fn status(a: StatusArgs) -> Result<(), Failure> {
             Ok::<_, anyhow::Error>(reply.into_inner())
         })
         .with_context(|| format!("asking {} for its status", a.learner))?;
+    let s = Status::try_from(s).with_context(|| format!("the status reply of {}", a.learner))?;
     if a.json {
-        println!("{}", awet_proto::status_json(&s));
+        println!("{}", serde_json::to_string(&s)?);
         return Ok(());
     }
     println!("phase               {} ({})", s.phase, s.task);
@@ -31,8 +33,8 @@ pub fn status(a: StatusArgs) -> Result<(), Failure> {
     println!("episodes discarded  {} (by the actors' ET check)", s.episodes_discarded);
     println!("updates             {} ({:.1} per second)", s.updates, s.updates_per_second);
     println!("policy version      {} (max lag {})", s.policy_version, s.max_lag);
-    if s.last_eval_success >= 0.0 {
-        println!("last evaluation     {:.0}% at {} episodes", 100.0 * s.last_eval_success, s.last_eval_episodes);
+    if let Some(success) = s.last_eval_success {
+        println!("last evaluation     {:.0}% at {} episodes", 100.0 * success, s.last_eval_episodes);
     }
     println!("A_A, mean Q         {:.3}, agent {:.3}, expert {:.3}", s.a_a, s.q_agent, s.q_expert);
     println!("buffers             D_A {}, D_E {}", s.agent_buffer, s.expert_buffer);
@@ -40,7 +42,7 @@ pub fn status(a: StatusArgs) -> Result<(), Failure> {
     println!("wall time           {:.0} s", s.wall_seconds);
     println!("{:>5} {:>9} {:>8} {:>10} {:>9} {:>5} {:>10}", "actor", "transport", "kept", "discarded", "rejected", "lag", "last seen");
     for r in &s.actors {
-        println!("{:>5} {:>9} {:>8} {:>10} {:>9} {:>5} {:>9.1}s", r.id, r.transport, r.kept, r.discarded, r.rejected, r.lag, r.last_seen_seconds);
+        println!("{:>5} {:>9} {:>8} {:>10} {:>9} {:>5} {:>9.1}s", r.id, r.transport.name(), r.kept, r.discarded, r.rejected, r.lag, r.last_seen_seconds);
     }
     Ok(())
 }

@@ -11,6 +11,8 @@
 //! - [`replay`]: replays an exact state and action list, for comparisons with Gymnasium.
 //! - [`dtw`]: dynamic time warping, the similarity threshold and the half-episode check.
 //! - [`mlp`]: a trained policy as plain weights: forward pass and file.
+//! - [`protocol`]: the actor–learner messages (assignment, rollout, weights, status) both sides
+//!   use; the wire formats convert to them at the edge.
 //! - [`rollout`]: one training episode with exploration noise and the half-episode ET check.
 //! - [`cli`]: command-line parsing with the project's exit codes.
 //! - [`shutdown`]: the stop request SIGINT and SIGTERM trigger and every loop watches.
@@ -24,6 +26,7 @@ pub mod experts;
 pub mod mlp;
 pub mod npy;
 pub mod policy;
+pub mod protocol;
 pub mod replay;
 pub mod rollout;
 pub mod shutdown;

@@ -23,7 +23,7 @@ pub struct RolloutSpec {
 }
 
 /// The half-episode DTW check.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct EarlyTermination {
     pub s_th: f64,
     pub band: Option<usize>,

@@ -14,12 +14,13 @@ use std::time::{Duration, Instant};
 
 use awet_actor::grpc::{register, spawn_weights, GrpcTransport};
 use awet_actor::shm::ShmTransport;
-use awet_actor::transport::{Shipment, Transport};
+use awet_actor::transport::Transport;
+use awet_common::protocol::{Rollout, RolloutId, TransportKind};
 use awet_common::rollout::Episode;
 use awet_common::tasks::{AnyEnv, Env, TaskName};
 use awet_learner::agent::Agent;
 use awet_learner::config::Config;
-use awet_learner::service::{register_reply, Service};
+use awet_learner::service::{assignment, Service};
 use rand::{Rng, SeedableRng};
 use serde::Serialize;
 
@@ -87,9 +88,10 @@ fn throughput(service: &Service, t: &mut dyn Transport, actor_id: u32, ep: &Epis
 }
 
 fn ship(t: &mut dyn Transport, actor_id: u32, ep: &Episode, next: &mut u64) {
-    let s = Shipment { actor_id, episode: *next, episode_seed: *next, policy_version: 0, discarded_since_last: 0, data: ep };
+    // As the actor's loop does: the episode becomes a rollout (float32), then ships.
+    let id = RolloutId { actor: actor_id, episode: *next, episode_seed: *next, policy_version: 0, discarded_since_last: 0 };
     *next += 1;
-    if let Err(e) = t.ship(&s) {
+    if let Err(e) = t.ship(&Rollout::from_episode(id, ep)) {
         panic!("actor {actor_id}: {e}");
     }
 }
@@ -112,17 +114,17 @@ fn main() {
         let cfg = Config::load(&path, &overrides).unwrap_or_else(|e| panic!("{e}"));
         let mut service = Service::start(&cfg, obs_dim, act_dim, Instant::now(), &awet_common::shutdown::Shutdown::new()).unwrap_or_else(|e| panic!("{e}"));
         let policy = Agent::new(&cfg, obs_dim, act_dim).policy();
-        service.open(&policy, register_reply(&cfg, obs_dim, act_dim, service.bound.port()));
+        service.open(&policy, assignment(&cfg, obs_dim, act_dim, Some(service.bound.port())));
         let url = format!("http://{}", service.bound);
         let ep = episode(&mut rng, steps, obs_dim, act_dim);
         let payload_bytes = 4 * (ep.obs.len() + ep.act.len() + ep.rew.len() + ep.next_obs.len());
-        for (actor_id, name) in [(0u32, "shm"), (1u32, "grpc")] {
-            let patience = Duration::from_secs(10);
-            let (_, reply) = rt.block_on(register(&url, actor_id, name, patience)).unwrap_or_else(|e| panic!("{e}"));
-            let mut transport: Box<dyn Transport> = if name == "shm" {
-                Box::new(ShmTransport::open(&reply, patience).unwrap_or_else(|e| panic!("{e}")))
+        for (actor_id, kind) in [(0u32, TransportKind::Shm), (1u32, TransportKind::Grpc)] {
+            let (patience, name) = (Duration::from_secs(10), kind.name());
+            let (_, assigned) = rt.block_on(register(&url, actor_id, kind, patience)).unwrap_or_else(|e| panic!("{e}"));
+            let mut transport: Box<dyn Transport> = if kind == TransportKind::Shm {
+                Box::new(ShmTransport::open(&assigned, patience).unwrap_or_else(|e| panic!("{e}")))
             } else {
-                let feed = spawn_weights(rt.handle(), url.clone(), actor_id, obs_dim, act_dim, patience);
+                let feed = spawn_weights(rt.handle(), url.clone(), actor_id, assigned.shape, patience);
                 Box::new(GrpcTransport::new(rt.handle().clone(), &url, actor_id, feed, patience))
             };
             let mut next = 0u64;

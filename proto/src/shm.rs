@@ -11,6 +11,8 @@
 //! - `awet/<port>/rollouts-ready`: an event service; an actor notifies after each rollout
 //!   sample it sent, so the learner's reader sleeps on it instead of polling.
 
+use awet_common::mlp::Dense;
+use awet_common::protocol::{ActorMessage, Discarded, Rollout, Weights, WireError};
 use iceoryx2::prelude::ZeroCopySend;
 
 /// The most layers a policy sent over shared memory may have.
@@ -51,6 +53,9 @@ pub struct RolloutHeader {
     pub obs_dim: u32,
     pub act_dim: u32,
     pub kept: u32,
+    /// 1 when `dtw` holds the ET check's distance S.
+    pub has_dtw: u32,
+    pub reserved: u32,
     pub dtw: f64,
     pub episode_return: f64,
 }
@@ -68,15 +73,133 @@ pub struct WeightsHeader {
     pub gaussian: u32,
 }
 
-/// The `f32` count of a rollout payload.
-pub fn rollout_len(steps: usize, obs_dim: usize, act_dim: usize) -> usize {
-    steps * (2 * obs_dim + act_dim + 1)
+/// The `f32` count of a rollout payload (`None`: more than this machine can address).
+pub fn rollout_len(steps: usize, obs_dim: usize, act_dim: usize) -> Option<usize> {
+    obs_dim.checked_mul(2)?.checked_add(act_dim)?.checked_add(1)?.checked_mul(steps)
 }
 
-/// The `f32` count of a weights payload.
-pub fn weights_len(h: &WeightsHeader) -> usize {
-    let n = (h.layers as usize).min(MAX_LAYERS);
-    (0..n).map(|i| (h.sizes[i] as usize + 1) * h.sizes[i + 1] as usize).sum()
+/// The `f32` count of a weights payload (`None`: more layers than [`MAX_LAYERS`] or more values
+/// than this machine can address).
+pub fn weights_len(h: &WeightsHeader) -> Option<usize> {
+    let n = h.layers as usize;
+    if n > MAX_LAYERS {
+        return None;
+    }
+    (0..n).try_fold(0usize, |sum, i| (h.sizes[i] as usize).checked_add(1)?.checked_mul(h.sizes[i + 1] as usize)?.checked_add(sum))
+}
+
+/// A rollout as a sample: its header, and its payload written into `payload`.
+pub fn rollout_sample(r: &Rollout, payload: &mut Vec<f32>) -> RolloutHeader {
+    payload.clear();
+    for v in [&r.obs, &r.act, &r.rew, &r.next_obs] {
+        payload.extend_from_slice(v);
+    }
+    let per_step = |n: usize| if r.steps == 0 { 0 } else { (n / r.steps) as u32 };
+    RolloutHeader {
+        kind: KIND_ROLLOUT,
+        actor_id: r.actor,
+        episode: r.episode,
+        episode_seed: r.episode_seed,
+        policy_version: r.policy_version,
+        discarded_since_last: r.discarded_since_last,
+        steps: r.steps as u32,
+        obs_dim: per_step(r.obs.len()),
+        act_dim: per_step(r.act.len()),
+        kept: 1,
+        has_dtw: r.dtw.is_some() as u32,
+        reserved: 0,
+        dtw: r.dtw.unwrap_or(0.0),
+        episode_return: r.episode_return,
+    }
+}
+
+/// A discard report (or, with `last`, the actor's goodbye) as a sample without payload.
+pub fn discarded_header(d: &Discarded) -> RolloutHeader {
+    RolloutHeader { kind: if d.last { KIND_LAST } else { KIND_DISCARDED }, actor_id: d.actor, episode: d.through, discarded_since_last: d.count, ..RolloutHeader::default() }
+}
+
+/// A rollout-service sample as a message, if its header and payload agree. Nothing in the
+/// header is trusted: sizes that overflow or disagree with the payload are refused, not used.
+pub fn message_from_sample(h: &RolloutHeader, payload: &[f32]) -> Result<ActorMessage, WireError> {
+    match h.kind {
+        KIND_DISCARDED | KIND_LAST => {
+            return Ok(ActorMessage::Discarded(Discarded { actor: h.actor_id, count: h.discarded_since_last, through: h.episode, last: h.kind == KIND_LAST }));
+        }
+        KIND_ROLLOUT => {}
+        k => return Err(WireError::invalid("kind", format!("unknown sample kind {k}"))),
+    }
+    if h.kept != 1 {
+        return Err(WireError::invalid("kept", "it is marked discarded; discarded episodes must not be shipped"));
+    }
+    let (t, o, a) = (h.steps as usize, h.obs_dim as usize, h.act_dim as usize);
+    let want = rollout_len(t, o, a);
+    if want != Some(payload.len()) {
+        return Err(WireError::invalid("steps", format!("payload holds {} values, the header's {t} steps × (2 × {o} + {a} + 1) make {want:?}", payload.len())));
+    }
+    let (obs, rest) = payload.split_at(t * o);
+    let (act, rest) = rest.split_at(t * a);
+    let (rew, next_obs) = rest.split_at(t);
+    let dtw = match h.has_dtw {
+        0 => None,
+        1 => Some(h.dtw),
+        other => return Err(WireError::invalid("has_dtw", format!("{other}; 0 or 1"))),
+    };
+    Ok(ActorMessage::Rollout(Rollout {
+        actor: h.actor_id,
+        episode: h.episode,
+        episode_seed: h.episode_seed,
+        policy_version: h.policy_version,
+        dtw,
+        episode_return: h.episode_return,
+        discarded_since_last: h.discarded_since_last,
+        steps: t,
+        obs: obs.to_vec(),
+        act: act.to_vec(),
+        rew: rew.to_vec(),
+        next_obs: next_obs.to_vec(),
+    }))
+}
+
+/// Weights as a sample: header and payload (each layer's `W` then `b`).
+pub fn weights_sample(w: &Weights) -> Result<(WeightsHeader, Vec<f32>), WireError> {
+    let layers = &w.policy.layers;
+    if layers.len() > MAX_LAYERS {
+        return Err(WireError::invalid("layers", format!("{}; shared memory carries at most {MAX_LAYERS}", layers.len())));
+    }
+    let mut header = WeightsHeader { version: w.version, updates: w.updates, done: w.done as u32, layers: layers.len() as u32, sizes: [0; MAX_LAYERS + 1], gaussian: w.policy.gaussian as u32 };
+    for (i, l) in layers.iter().enumerate() {
+        header.sizes[i] = l.input as u32;
+        header.sizes[i + 1] = l.output as u32;
+    }
+    let mut values = Vec::with_capacity(weights_len(&header).unwrap_or(0));
+    for l in layers {
+        values.extend_from_slice(&l.weight);
+        values.extend_from_slice(&l.bias);
+    }
+    if weights_len(&header) != Some(values.len()) {
+        return Err(WireError::invalid("layers", "layer sizes do not match their values"));
+    }
+    Ok((header, values))
+}
+
+/// A weights sample as weights, if its header and payload agree.
+pub fn weights_from_sample(h: &WeightsHeader, payload: &[f32]) -> Result<Weights, WireError> {
+    if weights_len(h) != Some(payload.len()) {
+        return Err(WireError::invalid("sizes", format!("v{}: the payload holds {} values, the header's {} layers of sizes {:?} do not", h.version, payload.len(), h.layers, h.sizes)));
+    }
+    let mut layers = Vec::with_capacity(h.layers as usize);
+    let mut at = 0;
+    for i in 0..h.layers as usize {
+        let (n_in, n_out) = (h.sizes[i] as usize, h.sizes[i + 1] as usize);
+        let end = at + n_in * n_out + n_out;
+        layers.push(Dense { input: n_in, output: n_out, weight: payload[at..at + n_in * n_out].to_vec(), bias: payload[at + n_in * n_out..end].to_vec() });
+        at = end;
+    }
+    let flag = |field: &'static str, v: u32| match v {
+        0 | 1 => Ok(v == 1),
+        other => Err(WireError::invalid(field, format!("{other}; 0 or 1"))),
+    };
+    Weights::from_layers(h.version, h.updates, flag("done", h.done)?, flag("gaussian", h.gaussian)?, layers)
 }
 
 use iceoryx2::port::listener::Listener;
@@ -194,4 +317,54 @@ pub fn actor_weights(node: &Node<ipc::Service>, name: &str) -> Result<WeightsSub
         .open()
         .map_err(|e| format!("weights service {name}: {e:?}"))?;
     service.subscriber_builder().buffer_size(1).create().map_err(|e| format!("weights subscriber {name}: {e:?}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rollout() -> Rollout {
+        Rollout { actor: 3, episode: 9, episode_seed: 11, policy_version: 2, dtw: Some(0.5), episode_return: -2.0, discarded_since_last: 4, steps: 2, obs: vec![0.1; 6], act: vec![0.5; 2], rew: vec![-1.0; 2], next_obs: vec![0.2; 6] }
+    }
+
+    #[test]
+    fn samples_round_trip() {
+        let mut payload = Vec::new();
+        let r = rollout();
+        let h = rollout_sample(&r, &mut payload);
+        assert_eq!(message_from_sample(&h, &payload), Ok(ActorMessage::Rollout(r.clone())));
+        let none = Rollout { dtw: None, ..r };
+        let h = rollout_sample(&none, &mut payload);
+        assert_eq!(message_from_sample(&h, &payload), Ok(ActorMessage::Rollout(none)));
+        let d = Discarded { actor: 3, count: 20, through: 30, last: true };
+        assert_eq!(message_from_sample(&discarded_header(&d), &[]), Ok(ActorMessage::Discarded(d)));
+        let dense = |i: usize, o: usize| Dense { input: i, output: o, weight: (0..i * o).map(|v| v as f32).collect(), bias: vec![0.5; o] };
+        let w = Weights::from_layers(5, 100, true, false, vec![dense(3, 4), dense(4, 1)]).expect("weights");
+        let (h, values) = weights_sample(&w).expect("sample");
+        assert_eq!(weights_from_sample(&h, &values), Ok(w));
+    }
+
+    /// Headers from a hostile or broken peer: sizes that overflow, disagree with the payload, or
+    /// flags that are neither 0 nor 1 are refused without touching the payload.
+    #[test]
+    fn hostile_headers_are_refused() {
+        let mut payload = Vec::new();
+        let good = rollout_sample(&rollout(), &mut payload);
+        let cases = [
+            RolloutHeader { steps: 1 << 31, obs_dim: u32::MAX, ..good },
+            RolloutHeader { steps: u32::MAX, obs_dim: u32::MAX, act_dim: u32::MAX, ..good },
+            RolloutHeader { steps: good.steps + 1, ..good },
+            RolloutHeader { obs_dim: 1, ..good },
+            RolloutHeader { kind: 99, ..good },
+            RolloutHeader { kept: 0, ..good },
+            RolloutHeader { has_dtw: 2, ..good },
+        ];
+        for h in cases {
+            assert!(message_from_sample(&h, &payload).is_err(), "{h:?}");
+        }
+        let w = WeightsHeader { layers: 2, sizes: [u32::MAX; MAX_LAYERS + 1], ..WeightsHeader::default() };
+        assert!(weights_from_sample(&w, &[0.0; 4]).is_err());
+        let w = WeightsHeader { layers: MAX_LAYERS as u32 + 1, ..WeightsHeader::default() };
+        assert!(weights_from_sample(&w, &[]).is_err());
+    }
 }

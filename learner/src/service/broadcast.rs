@@ -1,12 +1,11 @@
-//! Weight broadcast: each new policy version to the gRPC subscribers (a `watch`) and to the
-//! shared-memory thread.
+//! Weight broadcast: each new policy version into the one `watch` that both transports read
+//! (the gRPC subscriptions and the shared-memory thread).
 
 use std::sync::Arc;
 
 use awet_common::mlp::MlpPolicy;
-use awet_proto::v1 as pb;
+use awet_common::protocol::Weights;
 
-use super::grpc::weights_message;
 use super::state::Shared;
 
 /// Sends policy versions to both transports.
@@ -15,17 +14,11 @@ pub(super) struct Broadcast {
     pub(super) version: u64,
     /// Updates since it.
     pub(super) since: usize,
-    /// The shared-memory thread's inbox, when shm is on.
-    pub(super) shm: Option<std::sync::mpsc::Sender<Arc<pb::PolicyWeights>>>,
 }
 
 impl Broadcast {
     pub(super) fn send(&self, shared: &Shared, policy: &MlpPolicy, version: u64, updates: u64, done: bool) {
-        let w = Arc::new(weights_message(policy, version, updates, done));
-        shared.weights.send_replace(w.clone());
-        if let Some(tx) = &self.shm {
-            let _ = tx.send(w);
-        }
+        shared.weights.send_replace(Arc::new(Weights { version, updates, done, policy: policy.clone() }));
     }
 
     /// Publishes the next version.

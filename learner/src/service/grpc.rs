@@ -1,12 +1,13 @@
-//! The gRPC edge: the `Learner` service's handlers, the server (with health and reflection),
-//! and the conversions between wire messages and the service's types.
+//! The gRPC edge: the `Learner` service's handlers and the server (with health and reflection).
+//! Messages convert to the protocol's types on arrival (`awet_proto::convert`), and the service's
+//! errors to gRPC statuses here.
 
 use std::net::SocketAddr;
 use std::pin::Pin;
 use std::sync::Arc;
 use std::time::Duration;
 
-use awet_common::mlp::MlpPolicy;
+use awet_common::protocol::{ActorMessage, Registration};
 use awet_proto::v1 as pb;
 use awet_proto::v1::learner_server::{Learner, LearnerServer};
 use tokio::sync::mpsc;
@@ -18,61 +19,36 @@ use tonic::{Request, Response, Status, Streaming};
 use crate::config::Config;
 use crate::error::TrainError;
 
-use super::ingest::{Incoming, Reject};
-use super::state::{Refusal, Shared, MAX_ACTOR_ID};
+use super::ingest::IngestError;
+use super::state::{Refusal, Shared};
 
-impl From<pb::Rollout> for Incoming {
-    fn from(r: pb::Rollout) -> Self {
-        Incoming {
-            actor_id: r.actor_id,
-            episode: r.episode,
-            episode_seed: r.episode_seed,
-            policy_version: r.policy_version,
-            kept: r.kept,
-            dtw: r.dtw,
-            episode_return: r.episode_return,
-            steps: r.rewards.len(),
-            obs: r.observations,
-            act: r.actions,
-            rew: r.rewards,
-            next_obs: r.next_observations,
-            discarded_since_last: r.discarded_since_last,
+impl From<IngestError> for Status {
+    fn from(e: IngestError) -> Status {
+        match e {
+            IngestError::UnknownActor(_) => Status::failed_precondition(e.to_string()),
+            IngestError::Malformed { .. } | IngestError::Undecodable(_) | IngestError::FutureVersion { .. } => Status::invalid_argument(e.to_string()),
+            IngestError::Done => Status::cancelled(e.to_string()),
         }
     }
 }
 
-impl From<&Reject> for Status {
-    fn from(r: &Reject) -> Status {
+impl From<Refusal> for Status {
+    fn from(r: Refusal) -> Status {
         match r {
-            Reject::UnknownActor(_) => Status::failed_precondition(r.to_string()),
-            Reject::Malformed { .. } | Reject::FutureVersion { .. } => Status::invalid_argument(r.to_string()),
-            Reject::Done => Status::cancelled(r.to_string()),
-        }
-    }
-}
-
-impl From<&Refusal> for Status {
-    fn from(r: &Refusal) -> Status {
-        match r {
-            Refusal::ActorId(_) | Refusal::Transport(_) => Status::invalid_argument(r.to_string()),
+            Refusal::ActorId(_) | Refusal::Wire(_) => Status::invalid_argument(r.to_string()),
             Refusal::NoShm | Refusal::Lockstep => Status::failed_precondition(r.to_string()),
             Refusal::Offline(_) => Status::unavailable(r.to_string()),
         }
     }
 }
 
-/// The policy as a wire message.
-pub fn weights_message(policy: &MlpPolicy, version: u64, updates: u64, done: bool) -> pb::PolicyWeights {
-    pb::PolicyWeights {
-        version,
-        updates,
-        layers: policy
-            .layers
-            .iter()
-            .map(|l| pb::Layer { inputs: l.input as u32, outputs: l.output as u32, weight: l.weight.clone(), bias: l.bias.clone() })
-            .collect(),
-        done,
-        gaussian: policy.gaussian,
+/// Who a wire message says it is from, before it is converted (so a bad one is counted against
+/// its actor); `None` for a message that names no one.
+fn sender(m: &pb::ActorMessage) -> Option<(u32, u64)> {
+    match &m.kind {
+        Some(pb::actor_message::Kind::Rollout(r)) => Some((r.actor_id, r.episode)),
+        Some(pb::actor_message::Kind::Discarded(d)) => Some((d.actor_id, d.through_episode)),
+        None => None,
     }
 }
 
@@ -87,8 +63,9 @@ pub(super) type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Se
 #[tonic::async_trait]
 impl Learner for LearnerService {
     async fn register(&self, request: Request<pb::RegisterRequest>) -> Result<Response<pb::RegisterReply>, Status> {
-        let r = request.into_inner();
-        self.shared.register(r.actor_id, &r.transport).map(Response::new).map_err(|e| Status::from(&e))
+        let registration = Registration::try_from(request.into_inner()).map_err(Refusal::Wire)?;
+        let assigned = self.shared.register(registration)?;
+        Ok(Response::new(pb::RegisterReply::from(&assigned)))
     }
 
     type SubmitRolloutsStream = BoxStream<pb::SubmitAck>;
@@ -104,20 +81,22 @@ impl Learner for LearnerService {
                     Err(_) => break, // the actor went away; what it sent before is kept
                 };
                 let shared2 = shared.clone();
-                let (episode, result) = match msg.kind {
-                    Some(pb::actor_message::Kind::Rollout(r)) => {
+                let from = sender(&msg);
+                let (episode, result) = match (ActorMessage::try_from(msg), from) {
+                    (Ok(ActorMessage::Rollout(r)), _) => {
                         let episode = r.episode;
-                        let res = tokio::task::spawn_blocking(move || shared2.ingest(Incoming::from(r))).await;
-                        (episode, res.unwrap_or(Err(Reject::Done)))
+                        let res = tokio::task::spawn_blocking(move || shared2.ingest(r)).await;
+                        (episode, res.unwrap_or(Err(IngestError::Done)))
                     }
-                    Some(pb::actor_message::Kind::Discarded(d)) => (0, shared.discarded(d.actor_id, d.count, d.through_episode, d.last)),
-                    None => (0, Err(Reject::Malformed { actor: 0, episode: 0, problem: "empty message".to_owned() })),
+                    (Ok(ActorMessage::Discarded(d)), _) => (0, shared.discarded(d)),
+                    (Err(e), Some((actor, episode))) => (episode, Err(shared.reject_malformed(actor, episode, e))),
+                    (Err(e), None) => (0, Err(shared.reject_undecodable(e))),
                 };
                 let policy_version = shared.lock().version;
                 let reply = match result {
                     Ok(()) => Ok(pb::SubmitAck { episode, accepted: true, reason: String::new(), done: shared.is_done(), policy_version }),
-                    Err(Reject::Done) => Ok(pb::SubmitAck { episode, accepted: false, reason: Reject::Done.to_string(), done: true, policy_version }),
-                    Err(e) => Err(Status::from(&e)),
+                    Err(IngestError::Done) => Ok(pb::SubmitAck { episode, accepted: false, reason: IngestError::Done.to_string(), done: true, policy_version }),
+                    Err(e) => Err(Status::from(e)),
                 };
                 let stop = reply.is_err();
                 if tx.send(reply).await.is_err() || stop {
@@ -140,39 +119,12 @@ impl Learner for LearnerService {
                 finished = w.done;
                 go
             })
-            .map(|w| Ok((*w).clone()));
+            .map(|w| Ok(pb::PolicyWeights::from(&*w)));
         Ok(Response::new(Box::pin(stream)))
     }
 
     async fn status(&self, _request: Request<pb::StatusRequest>) -> Result<Response<pb::StatusReply>, Status> {
-        Ok(Response::new(self.shared.status()))
-    }
-}
-
-/// What registration tells every actor, before the offline stage fills in the ET check.
-pub fn register_reply(cfg: &Config, obs_dim: usize, act_dim: usize, port: u16) -> pb::RegisterReply {
-    let (shm_rollouts, shm_weights) = if cfg.service.shm {
-        (awet_proto::shm::rollout_service(port), awet_proto::shm::weights_service(port))
-    } else {
-        (String::new(), String::new())
-    };
-    pb::RegisterReply {
-        task: cfg.task.to_string(),
-        episode_steps: cfg.online.episode_steps as u32,
-        obs_dim: obs_dim as u32,
-        act_dim: act_dim as u32,
-        exploration_sigma: cfg.online.exploration_sigma,
-        early_termination: false,
-        s_th: 0.0,
-        dtw_band: cfg.awet.dtw_band as i32,
-        expert_prefixes: Vec::new(),
-        run_seed: cfg.seed,
-        seed_stride: MAX_ACTOR_ID as u64,
-        policy_version: 0,
-        lockstep: cfg.service.lockstep,
-        shm_rollouts,
-        shm_weights,
-        next_episode: 0,
+        Ok(Response::new(pb::StatusReply::from(&self.shared.status())))
     }
 }
 

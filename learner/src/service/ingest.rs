@@ -4,36 +4,22 @@
 use std::sync::MutexGuard;
 use std::time::{Duration, Instant};
 
+use awet_common::protocol::{Discarded, Rollout, Shape, WireError};
+
 use crate::buffer::Rows;
 use crate::config::TimeLimit;
 
 use super::state::{IngestLine, Shared, State};
 
-/// A kept episode as it arrives, before it is checked.
-#[derive(Debug, Clone)]
-pub struct Incoming {
-    pub actor_id: u32,
-    pub episode: u64,
-    pub episode_seed: u64,
-    pub policy_version: u64,
-    pub kept: bool,
-    pub dtw: f64,
-    pub episode_return: f64,
-    pub steps: usize,
-    pub obs: Vec<f32>,
-    pub act: Vec<f32>,
-    pub rew: Vec<f32>,
-    pub next_obs: Vec<f32>,
-    pub discarded_since_last: u64,
-}
-
-/// Why a rollout was not taken.
+/// Why a rollout or discard report was not taken.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum Reject {
+pub enum IngestError {
     #[error("actor {0} is not registered")]
     UnknownActor(u32),
-    #[error("rollout of actor {actor} episode {episode}: {problem}")]
-    Malformed { actor: u32, episode: u64, problem: String },
+    #[error("rollout of actor {actor} episode {episode}: {source}")]
+    Malformed { actor: u32, episode: u64, source: WireError },
+    #[error("a message that names no actor: {0}")]
+    Undecodable(WireError),
     #[error("rollout of actor {actor} episode {episode} claims policy version {claimed}, but the newest is {current}")]
     FutureVersion { actor: u32, episode: u64, claimed: u64, current: u64 },
     #[error("the run is finished")]
@@ -44,9 +30,10 @@ impl Shared {
     /// Counts `count` discarded episodes of `actor_id`, the last of them episode `through` of its
     /// stream, unless a message covering `through` was counted already (a resend); `last`: the
     /// actor has stopped.
-    pub fn discarded(&self, actor_id: u32, count: u64, through: u64, last: bool) -> Result<(), Reject> {
+    pub fn discarded(&self, d: Discarded) -> Result<(), IngestError> {
+        let Discarded { actor: actor_id, count, through, last } = d;
         let mut st = self.lock();
-        let rec = st.actors.get_mut(&actor_id).ok_or(Reject::UnknownActor(actor_id))?;
+        let rec = st.actors.get_mut(&actor_id).ok_or(IngestError::UnknownActor(actor_id))?;
         rec.last_seen = Instant::now();
         rec.stopped |= last;
         if count == 0 || rec.discards_through.is_some_and(|t| through <= t) {
@@ -63,11 +50,11 @@ impl Shared {
     /// Checks a rollout and stores it in D_A, waiting first while the actors are too far ahead
     /// of the updates. A duplicate (an actor resending after a reconnect) is accepted and not
     /// stored again. Nothing is stored unless every check passes.
-    pub fn ingest(&self, r: Incoming) -> Result<(), Reject> {
+    pub fn ingest(&self, r: Rollout) -> Result<(), IngestError> {
         self.check_shape(&r)?;
         let mut st = self.lock();
         if r.discarded_since_last > 0
-            && let Some(rec) = st.actors.get_mut(&r.actor_id)
+            && let Some(rec) = st.actors.get_mut(&r.actor)
             && !rec.received.contains(&r.episode)
         {
             rec.discarded += r.discarded_since_last;
@@ -91,7 +78,7 @@ impl Shared {
         let (version, kept_index) = (st.version, st.episodes_kept);
         let lag = version - r.policy_version;
         st.max_lag = st.max_lag.max(lag);
-        if let Some(rec) = st.actors.get_mut(&r.actor_id) {
+        if let Some(rec) = st.actors.get_mut(&r.actor) {
             rec.kept += 1;
             rec.lag = lag;
             rec.last_seen = Instant::now();
@@ -100,13 +87,13 @@ impl Shared {
         }
         st.pending.push_back(IngestLine {
             kept_index,
-            actor: r.actor_id,
+            actor: r.actor,
             episode: r.episode,
             episode_seed: r.episode_seed,
             policy_version: r.policy_version,
             lag,
             episode_return: r.episode_return,
-            dtw: (r.dtw >= 0.0).then_some(r.dtw),
+            dtw: r.dtw,
             steps: r.steps,
         });
         drop(st);
@@ -117,20 +104,20 @@ impl Shared {
     /// Waits, holding ticket `ticket`, until `r` may be stored: it is the oldest waiting
     /// rollout and the actors are no more than `service.max_ahead_steps` ahead of the updates.
     /// `Ok(false)`: a duplicate of a rollout already stored. The caller removes the ticket.
-    pub(super) fn wait_for_room<'a>(&self, mut st: MutexGuard<'a, State>, r: &Incoming, ticket: u64) -> (MutexGuard<'a, State>, Result<bool, Reject>) {
+    pub(super) fn wait_for_room<'a>(&self, mut st: MutexGuard<'a, State>, r: &Rollout, ticket: u64) -> (MutexGuard<'a, State>, Result<bool, IngestError>) {
         loop {
             if let Err(e) = self.check_known(&mut st, r) {
                 return (st, Err(e));
             }
-            if st.actors.get(&r.actor_id).is_some_and(|a| a.received.contains(&r.episode)) {
+            if st.actors.get(&r.actor).is_some_and(|a| a.received.contains(&r.episode)) {
                 return (st, Ok(false));
             }
             if st.done {
-                if let Some(rec) = st.actors.get_mut(&r.actor_id) {
+                if let Some(rec) = st.actors.get_mut(&r.actor) {
                     rec.late += 1;
                     rec.last_seen = Instant::now();
                 }
-                return (st, Err(Reject::Done));
+                return (st, Err(IngestError::Done));
             }
             // The budget is full: hold the actor until the run ends, then refuse (late).
             let full = st.episodes_kept >= self.cfg.online.episodes as u64;
@@ -143,56 +130,40 @@ impl Shared {
         }
     }
 
-    /// Counts a malformed message that never became an [`Incoming`].
-    pub fn reject_malformed(&self, actor: u32, episode: u64, problem: String) -> Reject {
+    /// Counts a malformed message (of `actor`'s `episode`, as far as it can be read).
+    pub fn reject_malformed(&self, actor: u32, episode: u64, source: WireError) -> IngestError {
         let mut st = self.lock();
         st.rejected += 1;
         if let Some(rec) = st.actors.get_mut(&actor) {
             rec.rejected += 1;
         }
-        Reject::Malformed { actor, episode, problem }
+        IngestError::Malformed { actor, episode, source }
     }
 
-    pub(super) fn check_known(&self, st: &mut State, r: &Incoming) -> Result<(), Reject> {
+    /// Counts a message that names no actor.
+    pub fn reject_undecodable(&self, source: WireError) -> IngestError {
+        self.lock().rejected += 1;
+        IngestError::Undecodable(source)
+    }
+
+    pub(super) fn check_known(&self, st: &mut State, r: &Rollout) -> Result<(), IngestError> {
         let current = st.version;
-        let Some(rec) = st.actors.get_mut(&r.actor_id) else {
+        let Some(rec) = st.actors.get_mut(&r.actor) else {
             st.rejected += 1;
-            return Err(Reject::UnknownActor(r.actor_id));
+            return Err(IngestError::UnknownActor(r.actor));
         };
         if r.policy_version > current {
             rec.rejected += 1;
             st.rejected += 1;
-            return Err(Reject::FutureVersion { actor: r.actor_id, episode: r.episode, claimed: r.policy_version, current });
+            return Err(IngestError::FutureVersion { actor: r.actor, episode: r.episode, claimed: r.policy_version, current });
         }
         Ok(())
     }
 
-    pub(super) fn check_shape(&self, r: &Incoming) -> Result<(), Reject> {
-        let t = self.cfg.online.episode_steps;
-        let (o, a) = (self.obs_dim, self.act_dim);
-        let problem = if r.steps != t {
-            Some(format!("{} steps, episodes have {t}", r.steps))
-        } else if r.obs.len() != t * o || r.next_obs.len() != t * o {
-            Some(format!("observations hold {} and {} values, want {} ({t} steps × {o})", r.obs.len(), r.next_obs.len(), t * o))
-        } else if r.act.len() != t * a {
-            Some(format!("actions hold {} values, want {} ({t} steps × {a})", r.act.len(), t * a))
-        } else if !r.kept {
-            Some("it is marked discarded; discarded episodes must not be shipped".to_owned())
-        } else if let Some(bad) = [&r.obs, &r.act, &r.rew, &r.next_obs].iter().find_map(|v| v.iter().position(|x| !x.is_finite())) {
-            Some(format!("non-finite value at position {bad}"))
-        } else if r.act.iter().any(|x| x.abs() > 1.0) {
-            Some("an action is outside [-1, 1]".to_owned())
-        } else if !r.episode_return.is_finite() {
-            Some("non-finite return".to_owned())
-        } else {
-            None
-        };
-        match problem {
-            None => Ok(()),
-            Some(problem) => Err(self.reject_malformed(r.actor_id, r.episode, problem)),
-        }
+    pub(super) fn check_shape(&self, r: &Rollout) -> Result<(), IngestError> {
+        let shape = Shape { steps: self.cfg.online.episode_steps, obs_dim: self.obs_dim, act_dim: self.act_dim };
+        r.check(shape).map_err(|e| self.reject_malformed(r.actor, r.episode, e))
     }
-
 }
 
 #[cfg(test)]
@@ -200,27 +171,26 @@ mod tests {
     use std::path::Path;
     use std::sync::Arc;
 
-    use awet_proto::v1 as pb;
+    use awet_common::protocol::{Registration, TransportKind};
 
     use super::*;
     use crate::config::Config;
 
-    fn rollout(actor_id: u32, episode: u64) -> Incoming {
+    fn rollout(actor: u32, episode: u64) -> Rollout {
         let (t, o, a) = (50, 10, 2);
-        Incoming {
-            actor_id,
+        Rollout {
+            actor,
             episode,
             episode_seed: episode,
             policy_version: 0,
-            kept: true,
-            dtw: -1.0,
+            dtw: None,
             episode_return: 0.0,
+            discarded_since_last: 0,
             steps: t,
             obs: vec![0.0; t * o],
             act: vec![0.0; t * a],
             rew: vec![0.0; t],
             next_obs: vec![0.0; t * o],
-            discarded_since_last: 0,
         }
     }
 
@@ -239,9 +209,9 @@ mod tests {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/configs/reacher.toml");
         let cfg = Config::load(&path, &["service.max_ahead_steps=50".to_owned()]).expect("config");
         let shared = Arc::new(Shared::new(&cfg, 10, 2, Instant::now()));
-        *shared.register.lock().unwrap() = Some(pb::RegisterReply::default());
-        for id in [0, 1] {
-            shared.register(id, "grpc").expect("register");
+        *shared.register.lock().unwrap() = Some(super::super::assignment(&cfg, 10, 2, None));
+        for actor in [0, 1] {
+            shared.register(Registration { actor, transport: TransportKind::Grpc }).expect("register");
         }
         shared.ingest(rollout(0, 0)).expect("the first rollout is stored at once");
         // 50 steps ahead of the updates: each of these waits. Actor 0 sends two before actor 1's.

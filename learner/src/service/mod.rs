@@ -29,9 +29,9 @@ use std::time::{Duration, Instant};
 
 use awet_common::eval::evaluate;
 use awet_common::mlp::MlpPolicy;
-use awet_common::tasks::{AnyEnv, Env};
+use awet_common::protocol::{Assignment, Shape, ShmServices};
 use awet_common::shutdown::Shutdown;
-use awet_proto::v1 as pb;
+use awet_common::tasks::{AnyEnv, Env};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use tracing::{info, info_span};
@@ -47,8 +47,8 @@ use crate::rundir::{io_error, RunDir};
 use broadcast::Broadcast;
 use evaluator::{log_eval, Evaluator};
 use grpc::Server;
-pub use grpc::{register_reply, weights_message, LearnerService};
-pub use ingest::{Incoming, Reject};
+pub use grpc::LearnerService;
+pub use ingest::IngestError;
 pub use state::{Refusal, Shared, MAX_ACTOR_ID};
 use state::{metrics_line, IngestLine, Work};
 
@@ -70,12 +70,8 @@ pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown) -> Result<Report, 
     // The offline stage, with status served (its phases show); registration opens after it.
     let Offline { expert, threshold, seconds: offline_seconds } =
         info_span!("offline").in_scope(|| offline_stage(cfg, &mut agent, &mut rng, shutdown, &mut |p| shared.lock().phase = p))?;
-    let mut reply = register_reply(cfg, obs_dim, act_dim, bound.port());
-    if let Some(et) = early_termination(cfg, expert.as_ref(), threshold, obs_dim) {
-        reply.early_termination = true;
-        reply.s_th = et.s_th;
-        reply.expert_prefixes = et.prefixes.iter().map(|p| pb::ExpertPrefix { observations: p.iter().map(|&v| v as f32).collect() }).collect();
-    }
+    let et = early_termination(cfg, expert.as_ref(), threshold, obs_dim);
+    let reply = Assignment { early_termination: et, ..assignment(cfg, obs_dim, act_dim, Some(bound.port())) };
     {
         let mut st = shared.lock();
         st.phase = Phase::Online;
@@ -189,9 +185,27 @@ pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown) -> Result<Report, 
     Ok(report)
 }
 
-/// Writes the final status reply to `RUN_DIR/status.json`.
+/// Writes the final status to `RUN_DIR/status.json` (the object `awet status --json` prints).
 fn write_status(shared: &Shared, run_dir: &Path) -> Result<(), TrainError> {
-    std::fs::write(run_dir.join("status.json"), awet_proto::status_json(&shared.status())).map_err(io_error(run_dir))
+    let json = serde_json::to_string(&shared.status()).map_err(std::io::Error::other).map_err(io_error(run_dir))?;
+    std::fs::write(run_dir.join("status.json"), json).map_err(io_error(run_dir))
+}
+
+/// What registration assigns every actor of `cfg` (its shared-memory services named after the
+/// gRPC `port`), before the offline stage adds the ET check.
+pub fn assignment(cfg: &Config, obs_dim: usize, act_dim: usize, port: Option<u16>) -> Assignment {
+    Assignment {
+        task: cfg.task,
+        shape: Shape { steps: cfg.online.episode_steps, obs_dim, act_dim },
+        exploration_sigma: cfg.online.exploration_sigma,
+        early_termination: None,
+        run_seed: cfg.seed,
+        seed_stride: MAX_ACTOR_ID as u64,
+        policy_version: 0,
+        lockstep: cfg.service.lockstep,
+        shm: port.filter(|_| cfg.service.shm).map(|p| ShmServices { rollouts: awet_proto::shm::rollout_service(p), weights: awet_proto::shm::weights_service(p) }),
+        next_episode: 0,
+    }
 }
 
 /// Writes the bound address to `RUN_DIR/address` (one line, `IP:PORT`), by a rename, so a
@@ -256,7 +270,8 @@ impl Service {
         let listener = runtime.block_on(tokio::net::TcpListener::bind(addr)).map_err(|e| listen_error(e.to_string()))?;
         let bound = listener.local_addr().map_err(|e| listen_error(e.to_string()))?;
         let shared = Arc::new(Shared::new(cfg, obs_dim, act_dim, start));
-        let broadcast = Broadcast { version: 0, since: 0, shm: spawn_shm(cfg, &shared, bound)? };
+        spawn_shm(cfg, &shared, bound)?;
+        let broadcast = Broadcast { version: 0, since: 0 };
         let server = Server::spawn(&runtime, cfg, &shared, listener, bound)?;
         let (stop, watched) = (shutdown.clone(), Arc::clone(&shared));
         runtime.spawn(async move {
@@ -267,7 +282,7 @@ impl Service {
     }
 
     /// Publishes the first policy (version 0) and opens registration with `reply`.
-    pub fn open(&mut self, policy: &MlpPolicy, reply: pb::RegisterReply) {
+    pub fn open(&mut self, policy: &MlpPolicy, reply: Assignment) {
         self.broadcast.send(&self.shared, policy, 0, 0, false);
         *self.shared.register.lock().unwrap_or_else(|p| p.into_inner()) = Some(reply);
     }
@@ -279,12 +294,12 @@ impl Service {
 }
 
 /// Starts the shared-memory transport on its own thread (iceoryx2 ports stay on the thread that
-/// made them), when shm is on; returns the inbox for the weights it publishes.
-fn spawn_shm(cfg: &Config, shared: &Arc<Shared>, bound: SocketAddr) -> Result<Option<std::sync::mpsc::Sender<Arc<pb::PolicyWeights>>>, TrainError> {
+/// made them), when shm is on; it reads the weights from the same `watch` as gRPC.
+fn spawn_shm(cfg: &Config, shared: &Arc<Shared>, bound: SocketAddr) -> Result<(), TrainError> {
     if !cfg.service.shm {
-        return Ok(None);
+        return Ok(());
     }
-    let (tx, rx) = std::sync::mpsc::channel();
+    let rx = shared.weights();
     let shared = shared.clone();
     let (max_actors, buffer) = (cfg.service.shm_max_actors, cfg.service.shm_buffer);
     let port = bound.port();
@@ -294,7 +309,7 @@ fn spawn_shm(cfg: &Config, shared: &Arc<Shared>, bound: SocketAddr) -> Result<Op
         .spawn(move || shm::serve(&shared, port, max_actors, buffer, rx, ready_tx))
         .map_err(|e| TrainError::Listen(bound.to_string(), e.to_string()))?;
     match ready_rx.recv() {
-        Ok(Ok(())) => Ok(Some(tx)),
+        Ok(Ok(())) => Ok(()),
         Ok(Err(e)) => Err(TrainError::Listen(format!("shared memory {}", awet_proto::shm::rollout_service(port)), e)),
         Err(_) => Err(TrainError::Listen(bound.to_string(), "the shared-memory thread stopped".into())),
     }

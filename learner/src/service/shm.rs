@@ -3,20 +3,20 @@
 //! iceoryx2 ports stay on the thread that made them. While ingest holds a rollout back
 //! (backpressure), this thread stops reading, the queue fills, and the actors' publishers block.
 
-use std::sync::mpsc::{Receiver, Sender};
-
-use crossbeam_channel::SendTimeoutError;
+use std::sync::mpsc::Sender;
 use std::sync::Arc;
 use std::time::Duration;
 
-use awet_proto::shm::{self, RolloutHeader, WeightsHeader, KIND_DISCARDED, KIND_LAST, KIND_ROLLOUT, MAX_LAYERS};
-use awet_proto::v1 as pb;
+use awet_common::protocol::{ActorMessage, Weights, WireError};
+use awet_proto::shm;
+use crossbeam_channel::SendTimeoutError;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
-
-use super::ingest::{Incoming, Reject};
-use super::state::Shared;
+use tokio::sync::watch;
 use tracing::warn;
+
+use super::ingest::IngestError;
+use super::state::Shared;
 
 /// Serves until the process ends. `ready` hears whether the services could be made.
 pub fn serve(
@@ -24,7 +24,7 @@ pub fn serve(
     port: u16,
     max_actors: usize,
     buffer: usize,
-    weights: Receiver<Arc<pb::PolicyWeights>>,
+    mut weights: watch::Receiver<Arc<Weights>>,
     ready: Sender<Result<(), String>>,
 ) {
     let ports = (|| {
@@ -56,12 +56,12 @@ pub fn serve(
         scope.spawn(move || {
             for m in from_reader {
                 let result = match m {
-                    Message::Rollout(r) => shared.ingest(r),
-                    Message::Discarded { actor, count, through, last } => shared.discarded(actor, count, through, last),
-                    Message::Malformed { actor, episode, problem } => Err(shared.reject_malformed(actor, episode, problem)),
+                    Ok(ActorMessage::Rollout(r)) => shared.ingest(r),
+                    Ok(ActorMessage::Discarded(d)) => shared.discarded(d),
+                    Err((actor, episode, e)) => Err(shared.reject_malformed(actor, episode, e)),
                 };
                 match result {
-                    Ok(()) | Err(Reject::Done) => {}
+                    Ok(()) | Err(IngestError::Done) => {}
                     Err(e) => warn!("shared memory: rejected: {e}"),
                 }
             }
@@ -80,11 +80,8 @@ pub fn serve(
             // Only the newest weights matter. After the final ones the thread keeps reading
             // (rollouts still queued are counted as late, and no actor stays blocked) until
             // the process ends.
-            let mut newest = None;
-            while let Ok(w) = weights.try_recv() {
-                newest = Some(w);
-            }
-            if let Some(w) = newest {
+            if weights.has_changed().unwrap_or(false) {
+                let w = Arc::clone(&weights.borrow_and_update());
                 busy = true;
                 if let Err(e) = publish(&publisher, &w) {
                     warn!("shared-memory weights v{}: {e}", w.version);
@@ -94,14 +91,7 @@ pub fn serve(
                 match rollouts.receive() {
                     Ok(Some(sample)) => {
                         let h = *sample.user_header();
-                        pending = Some(match h.kind {
-                            KIND_DISCARDED | KIND_LAST => Message::Discarded { actor: h.actor_id, count: h.discarded_since_last, through: h.episode, last: h.kind == KIND_LAST },
-                            KIND_ROLLOUT => match incoming(&h, sample.payload()) {
-                                Ok(r) => Message::Rollout(r),
-                                Err(problem) => Message::Malformed { actor: h.actor_id, episode: h.episode, problem },
-                            },
-                            k => Message::Malformed { actor: h.actor_id, episode: h.episode, problem: format!("unknown sample kind {k}") },
-                        });
+                        pending = Some(shm::message_from_sample(&h, sample.payload()).map_err(|e| (h.actor_id, h.episode, e)));
                     }
                     Ok(None) => {}
                     Err(e) => warn!("shared-memory receive: {e:?}"),
@@ -129,60 +119,14 @@ pub fn serve(
     });
 }
 
-/// What the reader hands to the ingest thread, in arrival order.
-enum Message {
-    Rollout(Incoming),
-    Discarded { actor: u32, count: u64, through: u64, last: bool },
-    Malformed { actor: u32, episode: u64, problem: String },
-}
+/// What the reader hands to the ingest thread, in arrival order: a message, or why a sample
+/// is not one (with the actor and episode its header names).
+type Message = Result<ActorMessage, (u32, u64, WireError)>;
 
-/// A rollout sample as an [`Incoming`], if its header and payload agree.
-fn incoming(h: &RolloutHeader, payload: &[f32]) -> Result<Incoming, String> {
-    let (t, o, a) = (h.steps as usize, h.obs_dim as usize, h.act_dim as usize);
-    let want = shm::rollout_len(t, o, a);
-    if payload.len() != want {
-        return Err(format!("payload holds {} values, the header's {t} steps × (2 × {o} + {a} + 1) make {want}", payload.len()));
-    }
-    let (obs, rest) = payload.split_at(t * o);
-    let (act, rest) = rest.split_at(t * a);
-    let (rew, next_obs) = rest.split_at(t);
-    Ok(Incoming {
-        actor_id: h.actor_id,
-        episode: h.episode,
-        episode_seed: h.episode_seed,
-        policy_version: h.policy_version,
-        kept: h.kept != 0,
-        dtw: h.dtw,
-        episode_return: h.episode_return,
-        steps: t,
-        obs: obs.to_vec(),
-        act: act.to_vec(),
-        rew: rew.to_vec(),
-        next_obs: next_obs.to_vec(),
-        discarded_since_last: h.discarded_since_last,
-    })
-}
-
-fn publish(publisher: &shm::WeightsPublisher, w: &pb::PolicyWeights) -> Result<(), String> {
-    if w.layers.len() > MAX_LAYERS {
-        return Err(format!("{} layers; shared memory carries at most {MAX_LAYERS}", w.layers.len()));
-    }
-    let mut header = WeightsHeader { version: w.version, updates: w.updates, done: w.done as u32, layers: w.layers.len() as u32, sizes: [0; MAX_LAYERS + 1], gaussian: w.gaussian as u32 };
-    for (i, l) in w.layers.iter().enumerate() {
-        header.sizes[i] = l.inputs;
-        header.sizes[i + 1] = l.outputs;
-    }
-    let len = shm::weights_len(&header);
-    let mut sample = publisher.loan_slice_uninit(len).map_err(|e| format!("loan: {e:?}"))?;
+fn publish(publisher: &shm::WeightsPublisher, w: &Weights) -> Result<(), String> {
+    let (header, values) = shm::weights_sample(w).map_err(|e| e.to_string())?;
+    let mut sample = publisher.loan_slice_uninit(values.len()).map_err(|e| format!("loan: {e:?}"))?;
     *sample.user_header_mut() = header;
-    let mut values = Vec::with_capacity(len);
-    for l in &w.layers {
-        values.extend_from_slice(&l.weight);
-        values.extend_from_slice(&l.bias);
-    }
-    if values.len() != len {
-        return Err("layer sizes do not match their values".into());
-    }
     sample.write_from_slice(&values).send().map_err(|e| format!("send: {e:?}"))?;
     Ok(())
 }

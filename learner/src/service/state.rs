@@ -6,7 +6,7 @@ use std::collections::{BTreeMap, HashSet, VecDeque};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
-use awet_proto::v1 as pb;
+use awet_common::protocol::{ActorStatus, Assignment, Registration, Status, TransportKind, Weights};
 use serde::Serialize;
 use tokio::sync::watch;
 use tracing::{info, warn};
@@ -23,7 +23,7 @@ pub const MAX_ACTOR_ID: u32 = 1 << 16;
 
 #[derive(Debug, Clone)]
 pub(super) struct ActorRecord {
-    pub(super) transport: String,
+    pub(super) transport: TransportKind,
     pub(super) kept: u64,
     pub(super) discarded: u64,
     pub(super) rejected: u64,
@@ -99,8 +99,8 @@ pub(super) struct State {
 pub enum Refusal {
     #[error("actor_id {0} is not below {MAX_ACTOR_ID}")]
     ActorId(u32),
-    #[error("transport must be grpc or shm, got '{0}'")]
-    Transport(String),
+    #[error("{0}")]
+    Wire(#[from] awet_common::protocol::WireError),
     #[error("this learner runs without the shm transport (service.shm = false)")]
     NoShm,
     #[error("the learner is in its offline stage ({0})")]
@@ -116,10 +116,10 @@ pub struct Shared {
     pub(super) obs_dim: usize,
     pub(super) act_dim: usize,
     /// What registration returns; `None` during the offline stage (actors wait and retry).
-    pub(super) register: Mutex<Option<pb::RegisterReply>>,
+    pub(super) register: Mutex<Option<Assignment>>,
     pub(super) state: Mutex<State>,
     pub(super) changed: Condvar,
-    pub(super) weights: watch::Sender<Arc<pb::PolicyWeights>>,
+    pub(super) weights: watch::Sender<Arc<Weights>>,
     pub(super) start: Instant,
 }
 
@@ -140,15 +140,13 @@ impl Shared {
     }
 
     /// Registers (or re-registers) an actor.
-    pub fn register(&self, actor_id: u32, transport: &str) -> Result<pb::RegisterReply, Refusal> {
+    pub fn register(&self, r: Registration) -> Result<Assignment, Refusal> {
+        let Registration { actor: actor_id, transport } = r;
         if actor_id >= MAX_ACTOR_ID {
             return Err(Refusal::ActorId(actor_id));
         }
-        match transport {
-            "grpc" => {}
-            "shm" if self.cfg.service.shm => {}
-            "shm" => return Err(Refusal::NoShm),
-            other => return Err(Refusal::Transport(other.to_owned())),
+        if transport == TransportKind::Shm && !self.cfg.service.shm {
+            return Err(Refusal::NoShm);
         }
         let Some(mut reply) = self.register.lock().unwrap_or_else(|p| p.into_inner()).clone() else {
             return Err(Refusal::Offline(self.lock().phase.name()));
@@ -158,7 +156,7 @@ impl Shared {
             return Err(Refusal::Lockstep);
         }
         let rec = st.actors.entry(actor_id).or_insert_with(|| ActorRecord {
-            transport: transport.to_owned(),
+            transport,
             kept: 0,
             discarded: 0,
             rejected: 0,
@@ -170,7 +168,7 @@ impl Shared {
             next_episode: 0,
             discards_through: None,
         });
-        rec.transport = transport.to_owned();
+        rec.transport = transport;
         rec.last_seen = Instant::now();
         rec.stopped = false;
         reply.next_episode = rec.next_episode;
@@ -178,15 +176,15 @@ impl Shared {
         Ok(reply)
     }
 
-    /// The status reply.
-    pub fn status(&self) -> pb::StatusReply {
+    /// What the learner is doing now.
+    pub fn status(&self) -> Status {
         let st = self.lock();
         let now = Instant::now();
         let ups = match (st.rate.front(), st.rate.back()) {
             (Some(a), Some(b)) if b.0 > a.0 => (b.1 - a.1) as f64 / (b.0 - a.0).as_secs_f64(),
             _ => 0.0,
         };
-        pb::StatusReply {
+        Status {
             phase: st.phase.name().to_owned(),
             task: self.cfg.task.to_string(),
             episodes_kept: st.episodes_kept,
@@ -199,9 +197,9 @@ impl Shared {
             actors: st
                 .actors
                 .iter()
-                .map(|(&id, r)| pb::ActorStatus {
+                .map(|(&id, r)| ActorStatus {
                     id,
-                    transport: r.transport.clone(),
+                    transport: r.transport,
                     kept: r.kept,
                     discarded: r.discarded,
                     rejected: r.rejected,
@@ -211,7 +209,7 @@ impl Shared {
                     stopped: r.stopped,
                 })
                 .collect(),
-            last_eval_success: st.last_eval.map_or(-1.0, |e| e.0),
+            last_eval_success: st.last_eval.map(|e| e.0),
             last_eval_episodes: st.last_eval.map_or(0, |e| e.1),
             a_a: st.last.a_a,
             q_agent: st.last.q_agent,
@@ -245,7 +243,7 @@ impl Shared {
     }
 
     /// The newest weights.
-    pub fn weights(&self) -> watch::Receiver<Arc<pb::PolicyWeights>> {
+    pub fn weights(&self) -> watch::Receiver<Arc<Weights>> {
         self.weights.subscribe()
     }
 }
@@ -263,7 +261,7 @@ pub(super) enum Work {
 
 impl Shared {
     pub(super) fn new(cfg: &Config, obs_dim: usize, act_dim: usize, start: Instant) -> Shared {
-        let (weights, _) = watch::channel(Arc::new(pb::PolicyWeights::default()));
+        let (weights, _) = watch::channel(Arc::new(Weights { version: 0, updates: 0, done: false, policy: awet_common::mlp::MlpPolicy::from_dense(Vec::new()) }));
         Shared {
             cfg: cfg.clone(),
             obs_dim,
