@@ -1,7 +1,7 @@
 //! Rollout delivery over iceoryx2 shared memory and over gRPC on loopback, through the real
 //! transports on both sides: the actor's `ShmTransport` / `GrpcTransport` ship an episode, the
-//! learner's service (its shm thread or its tonic server) decodes, validates and stores it in
-//! D_A. Delivery ends when the rollout is in D_A. Both transports carry the same payloads, in the
+//! learner's service (its shm thread or its tonic server) decodes and validates it, and the
+//! owner of D_A stores it. Delivery ends when the rollout is in D_A. Both transports carry the same payloads, in the
 //! same run, into the same learner.
 //!
 //! Run: `cargo bench -p awet-learner --bench transport` (after `deploy/setup.sh`). Prints one
@@ -10,6 +10,8 @@
 //! - throughput: rollouts shipped back to back by one actor until all are stored.
 
 use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use awet_actor::grpc::{register, spawn_weights, GrpcTransport};
@@ -65,10 +67,10 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
 fn latencies(service: &Service, t: &mut dyn Transport, actor_id: u32, ep: &Episode, next: &mut u64, n: usize) -> Vec<f64> {
     let mut out = Vec::with_capacity(n);
     for _ in 0..n {
-        let before = service.shared.wait_until_kept(0, Duration::ZERO);
+        let before = service.wait_until_kept(0, Duration::ZERO);
         let start = Instant::now();
         ship(t, actor_id, ep, next);
-        let after = service.shared.wait_until_kept(before + 1, Duration::from_secs(30));
+        let after = service.wait_until_kept(before + 1, Duration::from_secs(30));
         assert_eq!(after, before + 1, "a rollout was not stored within 30 s");
         out.push(start.elapsed().as_secs_f64());
     }
@@ -77,12 +79,12 @@ fn latencies(service: &Service, t: &mut dyn Transport, actor_id: u32, ep: &Episo
 
 /// Ships `n` rollouts back to back; seconds until all are stored.
 fn throughput(service: &Service, t: &mut dyn Transport, actor_id: u32, ep: &Episode, next: &mut u64, n: usize) -> f64 {
-    let before = service.shared.wait_until_kept(0, Duration::ZERO);
+    let before = service.wait_until_kept(0, Duration::ZERO);
     let start = Instant::now();
     for _ in 0..n {
         ship(t, actor_id, ep, next);
     }
-    let after = service.shared.wait_until_kept(before + n as u64, Duration::from_secs(120));
+    let after = service.wait_until_kept(before + n as u64, Duration::from_secs(120));
     assert_eq!(after, before + n as u64, "rollouts were not stored within 120 s");
     start.elapsed().as_secs_f64()
 }
@@ -112,9 +114,20 @@ fn main() {
         ];
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("../deploy/configs/{task}.toml"));
         let cfg = Config::load(&path, &overrides).unwrap_or_else(|e| panic!("{e}"));
-        let mut service = Service::start(&cfg, obs_dim, act_dim, Instant::now(), &awet_common::shutdown::Shutdown::new()).unwrap_or_else(|e| panic!("{e}"));
+        let (mut service, mut owner) = Service::start(&cfg, obs_dim, act_dim, Instant::now(), &awet_common::shutdown::Shutdown::new()).unwrap_or_else(|e| panic!("{e}"));
         let policy = Agent::new(&cfg, obs_dim, act_dim).policy();
-        service.open(&policy, assignment(&cfg, obs_dim, act_dim, Some(service.bound.port())));
+        service.open(&mut owner, &policy, assignment(&cfg, obs_dim, act_dim, Some(service.bound.port())));
+        // The owner of D_A serves on its own thread, as the trainer loop would between updates.
+        let stop = Arc::new(AtomicBool::new(false));
+        let serving = {
+            let stop = Arc::clone(&stop);
+            std::thread::spawn(move || {
+                while !stop.load(Ordering::Relaxed) {
+                    owner.serve(Duration::from_millis(100));
+                }
+                owner
+            })
+        };
         let url = format!("http://{}", service.bound);
         let ep = episode(&mut rng, steps, obs_dim, act_dim);
         let payload_bytes = 4 * (ep.obs.len() + ep.act.len() + ep.rew.len() + ep.next_obs.len());
@@ -146,6 +159,7 @@ fn main() {
             };
             println!("{}", serde_json::to_string(&row).unwrap_or_default());
         }
-        service.stop();
+        stop.store(true, Ordering::Relaxed);
+        service.stop(serving.join().expect("the owner's thread"));
     }
 }

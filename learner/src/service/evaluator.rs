@@ -1,7 +1,5 @@
 //! The periodic §7 evaluations, on a thread of their own beside the updates.
 
-use std::sync::Arc;
-
 use awet_common::eval::{evaluate, EvalReport};
 use awet_common::mlp::MlpPolicy;
 use awet_common::tasks::AnyEnv;
@@ -11,7 +9,7 @@ use crate::config::Config;
 use crate::error::TrainError;
 use crate::rundir::RunDir;
 
-use super::state::Shared;
+use super::owner::Owner;
 
 /// A finished periodic evaluation: episodes kept and updates when its policy was taken.
 pub(super) type Evaluated = Result<(u64, u64, EvalReport), TrainError>;
@@ -27,10 +25,10 @@ pub(super) struct Evaluator {
 }
 
 impl Evaluator {
-    pub(super) fn spawn(cfg: &Config, shared: &Arc<Shared>) -> Result<Evaluator, TrainError> {
+    pub(super) fn spawn(cfg: &Config) -> Result<Evaluator, TrainError> {
         let (to, jobs) = std::sync::mpsc::channel::<(u64, u64, MlpPolicy)>();
         let (done, from) = std::sync::mpsc::channel();
-        let (task, episodes, seed, shared) = (cfg.task, cfg.eval.episodes, cfg.seed, Arc::clone(shared));
+        let (task, episodes, seed) = (cfg.task, cfg.eval.episodes, cfg.seed);
         let thread = std::thread::Builder::new()
             .name("evaluator".into())
             .spawn(move || {
@@ -43,7 +41,6 @@ impl Evaluator {
                 };
                 for (kept, updates, mut policy) in jobs {
                     let report = evaluate(&mut env, &mut policy, episodes, seed);
-                    shared.lock().last_eval = Some((report.success_rate, kept));
                     if done.send(Ok((kept, updates, report))).is_err() {
                         return;
                     }
@@ -86,21 +83,23 @@ impl Evaluator {
 /// Writes a periodic evaluation to the run directory and the log (episode 0: the one after the
 /// offline stage, which, as in the single-process trainer, does not count for
 /// `first_episode_at_95`).
-pub(super) fn log_eval(shared: &Shared, out: &mut RunDir, budget: u64, (kept, updates, report): (u64, u64, EvalReport)) -> Result<(), TrainError> {
+pub(super) fn log_eval(owner: &mut Owner, out: &mut RunDir, budget: u64, (kept, updates, report): (u64, u64, EvalReport)) -> Result<(), TrainError> {
+    owner.st.last_eval = Some((report.success_rate, kept));
+    owner.publish();
     if kept == 0 {
         out.eval_line(0, updates, &report)?;
         info!("after the offline stage: eval success {:.0}%, return {:.2}", 100.0 * report.success_rate, report.mean_return);
         return Ok(());
     }
     out.eval(kept as usize, updates, &report)?;
-    let st = shared.status();
+    let st = &owner.st;
     info!(
         "episode {kept}/{budget} ({} discarded by actors): eval success {:.0}%, return {:.2}; {} updates, policy v{}, max lag {}; {:.0} s",
         st.episodes_discarded,
         100.0 * report.success_rate,
         report.mean_return,
         updates,
-        st.policy_version,
+        st.version,
         st.max_lag,
         out.elapsed()
     );

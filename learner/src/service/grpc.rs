@@ -4,7 +4,6 @@
 
 use std::net::SocketAddr;
 use std::pin::Pin;
-use std::sync::Arc;
 use std::time::Duration;
 
 use awet_common::protocol::{ActorMessage, Registration};
@@ -19,8 +18,9 @@ use tonic::{Request, Response, Status, Streaming};
 use crate::config::Config;
 use crate::error::TrainError;
 
+use super::inbox::Inbox;
 use super::ingest::IngestError;
-use super::state::{Refusal, Shared};
+use super::state::Refusal;
 
 impl From<IngestError> for Status {
     fn from(e: IngestError) -> Status {
@@ -38,6 +38,7 @@ impl From<Refusal> for Status {
             Refusal::ActorId(_) | Refusal::Wire(_) => Status::invalid_argument(r.to_string()),
             Refusal::NoShm | Refusal::Lockstep => Status::failed_precondition(r.to_string()),
             Refusal::Offline(_) => Status::unavailable(r.to_string()),
+            Refusal::Finished => Status::cancelled(r.to_string()),
         }
     }
 }
@@ -52,10 +53,10 @@ fn sender(m: &pb::ActorMessage) -> Option<(u32, u64)> {
     }
 }
 
-/// The gRPC face of [`Shared`].
+/// The gRPC face of the [`Inbox`].
 #[derive(Debug, Clone)]
 pub struct LearnerService {
-    shared: Arc<Shared>,
+    inbox: Inbox,
 }
 
 pub(super) type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send + 'static>>;
@@ -64,7 +65,7 @@ pub(super) type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Se
 impl Learner for LearnerService {
     async fn register(&self, request: Request<pb::RegisterRequest>) -> Result<Response<pb::RegisterReply>, Status> {
         let registration = Registration::try_from(request.into_inner()).map_err(Refusal::Wire)?;
-        let assigned = self.shared.register(registration)?;
+        let assigned = self.inbox.register(registration).await?;
         Ok(Response::new(pb::RegisterReply::from(&assigned)))
     }
 
@@ -73,28 +74,27 @@ impl Learner for LearnerService {
     async fn submit_rollouts(&self, request: Request<Streaming<pb::ActorMessage>>) -> Result<Response<Self::SubmitRolloutsStream>, Status> {
         let mut inbound = request.into_inner();
         let (tx, rx) = mpsc::channel(4);
-        let shared = self.shared.clone();
+        let inbox = self.inbox.clone();
         tokio::spawn(async move {
             while let Some(msg) = inbound.next().await {
                 let msg = match msg {
                     Ok(m) => m,
                     Err(_) => break, // the actor went away; what it sent before is kept
                 };
-                let shared2 = shared.clone();
                 let from = sender(&msg);
-                let (episode, result) = match (ActorMessage::try_from(msg), from) {
-                    (Ok(ActorMessage::Rollout(r)), _) => {
-                        let episode = r.episode;
-                        let res = tokio::task::spawn_blocking(move || shared2.ingest(r)).await;
-                        (episode, res.unwrap_or(Err(IngestError::Done)))
+                let (episode, result) = match ActorMessage::try_from(msg) {
+                    Ok(m) => {
+                        let episode = match &m {
+                            ActorMessage::Rollout(r) => r.episode,
+                            ActorMessage::Discarded(_) => 0,
+                        };
+                        (episode, inbox.submit(m).await)
                     }
-                    (Ok(ActorMessage::Discarded(d)), _) => (0, shared.discarded(d)),
-                    (Err(e), Some((actor, episode))) => (episode, Err(shared.reject_malformed(actor, episode, e))),
-                    (Err(e), None) => (0, Err(shared.reject_undecodable(e))),
+                    Err(e) => (from.map_or(0, |f| f.1), Err(inbox.reject(from, e))),
                 };
-                let policy_version = shared.lock().version;
+                let policy_version = inbox.policy_version();
                 let reply = match result {
-                    Ok(()) => Ok(pb::SubmitAck { episode, accepted: true, reason: String::new(), done: shared.is_done(), policy_version }),
+                    Ok(()) => Ok(pb::SubmitAck { episode, accepted: true, reason: String::new(), done: inbox.is_done(), policy_version }),
                     Err(IngestError::Done) => Ok(pb::SubmitAck { episode, accepted: false, reason: IngestError::Done.to_string(), done: true, policy_version }),
                     Err(e) => Err(Status::from(e)),
                 };
@@ -110,7 +110,7 @@ impl Learner for LearnerService {
     type SubscribeWeightsStream = BoxStream<pb::PolicyWeights>;
 
     async fn subscribe_weights(&self, _request: Request<pb::WeightsRequest>) -> Result<Response<Self::SubscribeWeightsStream>, Status> {
-        let stream = WatchStream::new(self.shared.weights());
+        let stream = WatchStream::new(self.inbox.weights());
         // Ends after the final message (done = true).
         let mut finished = false;
         let stream = stream
@@ -124,7 +124,7 @@ impl Learner for LearnerService {
     }
 
     async fn status(&self, _request: Request<pb::StatusRequest>) -> Result<Response<pb::StatusReply>, Status> {
-        Ok(Response::new(pb::StatusReply::from(&self.shared.status())))
+        Ok(Response::new(pb::StatusReply::from(&self.inbox.status())))
     }
 }
 
@@ -135,14 +135,14 @@ pub(super) struct Server {
 }
 
 impl Server {
-    pub(super) fn spawn(runtime: &tokio::runtime::Runtime, cfg: &Config, shared: &Arc<Shared>, listener: tokio::net::TcpListener, bound: SocketAddr) -> Result<Server, TrainError> {
+    pub(super) fn spawn(runtime: &tokio::runtime::Runtime, cfg: &Config, inbox: &Inbox, listener: tokio::net::TcpListener, bound: SocketAddr) -> Result<Server, TrainError> {
         let (health, health_service) = tonic_health::server::health_reporter();
         let reflection = tonic_reflection::server::Builder::configure()
             .register_encoded_file_descriptor_set(awet_proto::FILE_DESCRIPTOR_SET)
             .build_v1()
             .map_err(|e| TrainError::Listen(bound.to_string(), e.to_string()))?;
         let limit = cfg.service.max_message_mib * 1024 * 1024;
-        let service = LearnerServer::new(LearnerService { shared: shared.clone() }).max_decoding_message_size(limit).max_encoding_message_size(limit);
+        let service = LearnerServer::new(LearnerService { inbox: inbox.clone() }).max_decoding_message_size(limit).max_encoding_message_size(limit);
         let (stop, stop_rx) = tokio::sync::oneshot::channel::<()>();
         // TCP_NODELAY: without it a rollout's last segment waits for the actor's delayed ACK,
         // about 40 ms (measured by the transport benchmark).

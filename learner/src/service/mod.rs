@@ -1,30 +1,14 @@
-//! The distributed learner (`actors.local = 0`): D_E and D_A, the offline stage, the AWET
-//! updates on their own thread, and a gRPC service (plus an iceoryx2 shared-memory transport)
-//! that actors register with, ship kept rollouts to and take weights from.
-//!
-//! ```text
-//! actors ──Rollout──▶ ingest (validate, dedup, backpressure) ──▶ D_A
-//!                                                                 │ one update per kept step
-//! actors ◀──PolicyWeights── publish every K updates ◀── trainer thread (Agent::update)
-//! ```
-//!
-//! Pacing: the trainer never runs ahead of its data (updates ≤ ratio × kept steps), and ingest
-//! holds a rollout back while kept steps exceed updates / ratio by more than
-//! `service.max_ahead_steps`, which in turn stalls the actor that sent it; so policy lag stays
-//! bounded. Held rollouts are stored in arrival order, so no actor starves another. The
-//! periodic evaluations run on their own thread, beside the updates. In lockstep mode the single actor also waits for the weights that follow its last
-//! kept episode, which is the paper's loop.
-
 mod broadcast;
 mod evaluator;
 mod grpc;
+mod inbox;
 mod ingest;
+mod owner;
 mod shm;
 mod state;
 
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use awet_common::eval::evaluate;
@@ -47,10 +31,14 @@ use crate::rundir::{io_error, RunDir};
 use broadcast::Broadcast;
 use evaluator::{log_eval, Evaluator};
 use grpc::Server;
+use inbox::{Snapshot, QUEUED_ROLLOUTS};
+use state::{metrics_line, IngestLine, State, Work};
+
 pub use grpc::LearnerService;
+pub use inbox::Inbox;
 pub use ingest::IngestError;
-pub use state::{Refusal, Shared, MAX_ACTOR_ID};
-use state::{metrics_line, IngestLine, Work};
+pub use owner::Owner;
+pub use state::{Refusal, MAX_ACTOR_ID};
 
 /// Runs the learner as a service: offline stage, serve, train until the budget is kept, write
 /// the run directory, tell the actors to stop. A requested `shutdown` ends the run early and
@@ -62,25 +50,20 @@ pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown) -> Result<Report, 
     let (obs_dim, act_dim) = (env.spec().obs_dim, env.spec().act_dim());
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let mut agent = Agent::new(cfg, obs_dim, act_dim);
-    let mut service = Service::start(cfg, obs_dim, act_dim, start, shutdown)?;
-    let (shared, bound) = (service.shared.clone(), service.bound);
+    let (mut service, mut owner) = Service::start(cfg, obs_dim, act_dim, start, shutdown)?;
+    let bound = service.bound;
     write_address(run_dir, bound)?;
     info!("serving on {bound} (gRPC{})", if cfg.service.shm { " and shared memory" } else { "" });
 
     // The offline stage, with status served (its phases show); registration opens after it.
     let Offline { expert, threshold, seconds: offline_seconds } =
-        info_span!("offline").in_scope(|| offline_stage(cfg, &mut agent, &mut rng, shutdown, &mut |p| shared.lock().phase = p))?;
+        info_span!("offline").in_scope(|| offline_stage(cfg, &mut agent, &mut rng, shutdown, &mut |p| owner.set_phase(p)))?;
     let et = early_termination(cfg, expert.as_ref(), threshold, obs_dim);
-    let reply = Assignment { early_termination: et, ..assignment(cfg, obs_dim, act_dim, Some(bound.port())) };
-    {
-        let mut st = shared.lock();
-        st.phase = Phase::Online;
-        st.expert_len = expert.as_ref().map_or(0, |e| e.len());
-    }
-    service.open(&agent.policy(), reply);
+    owner.st.expert_len = expert.as_ref().map_or(0, |e| e.len());
+    service.open(&mut owner, &agent.policy(), Assignment { early_termination: et, ..assignment(cfg, obs_dim, act_dim, Some(bound.port())) });
     let broadcast = &mut service.broadcast;
 
-    // The trainer loop.
+    // The trainer loop: the one owner answers every message between updates.
     let _online = info_span!("online").entered();
     let mut eval_env = AnyEnv::new(cfg.task)?;
     let (mut batch_a, mut batch_e) = (Batch::default(), Batch::default());
@@ -89,38 +72,39 @@ pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown) -> Result<Report, 
     let mut next_eval = cfg.eval.every as u64;
     let mut sum = Summary::default();
     let mut line_episode: Option<IngestLine> = None;
-    let evaluator = Evaluator::spawn(cfg, &shared)?;
+    let evaluator = Evaluator::spawn(cfg)?;
     if expert.is_some() {
         // Where the offline stage leaves the policy: the learning curve's first point, as in
         // the single-process trainer (on the evaluator's thread, while the actors start).
         evaluator.submit(0, agent.updates(), agent.policy());
     }
     loop {
-        match shared.wait_for_work(broadcast.since > 0) {
+        match owner.next_work(broadcast.since > 0) {
             Work::Update => {}
             Work::Publish => {
-                broadcast.next(&shared, &agent.policy(), agent.updates());
+                broadcast.next(&mut owner, &agent.policy(), agent.updates());
                 continue;
             }
-            Work::Stop => {
+            Work::Stop | Work::Wait => {
                 if broadcast.since > 0 {
-                    broadcast.next(&shared, &agent.policy(), agent.updates());
+                    broadcast.next(&mut owner, &agent.policy(), agent.updates());
                 }
                 break;
             }
         }
-        agent.sample(&mut rng, &shared.lock().d_a, expert.as_ref(), &mut batch_a, &mut batch_e);
+        agent.sample(&mut rng, &owner.st.d_a, expert.as_ref(), &mut batch_a, &mut batch_e);
         let m = agent.update(&batch_a, &batch_e);
         sum.add(&m);
         broadcast.since += 1;
         let updates = agent.updates();
         // Lockstep publishes only when caught up: the actor's next episode uses all updates.
         if !cfg.service.lockstep && broadcast.since >= cfg.service.weights_every {
-            broadcast.next(&shared, &agent.policy(), updates);
+            broadcast.next(&mut owner, &agent.policy(), updates);
         }
-        shared.record_update(updates, m, &mut line_episode);
+        owner.st.record_update(updates, m, &mut line_episode);
+        owner.publish();
         // The episode whose updates are now complete is logged.
-        if let Some(ep) = line_episode.take_if(|ep| updates >= shared.update_target(ep.kept_index * t)) {
+        if let Some(ep) = line_episode.take_if(|ep| updates >= owner.st.update_target(ep.kept_index * t)) {
             let kept_index = ep.kept_index;
             out.metric(&metrics_line(&std::mem::take(&mut sum), ep, updates, out.elapsed()))?;
             if kept_index >= next_eval && kept_index < budget {
@@ -129,42 +113,37 @@ pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown) -> Result<Report, 
             }
         }
         for done in evaluator.finished() {
-            log_eval(&shared, &mut out, budget, done?)?;
+            log_eval(&mut owner, &mut out, budget, done?)?;
         }
     }
-    let stopped = shared.lock().stop_requested;
+    let stopped = owner.st.stop_requested;
     if stopped {
         evaluator.abandon();
     } else {
         for done in evaluator.finish() {
-            log_eval(&shared, &mut out, budget, done?)?;
+            log_eval(&mut owner, &mut out, budget, done?)?;
         }
     }
     // Episodes whose updates finished with the last one.
     if let Some(ep) = line_episode.take() {
         out.metric(&metrics_line(&sum, ep, agent.updates(), out.elapsed()))?;
     }
-    for ep in std::mem::take(&mut shared.lock().pending) {
+    for ep in std::mem::take(&mut owner.st.pending) {
         out.metric(&metrics_line(&Summary::default(), ep, agent.updates(), out.elapsed()))?;
     }
 
     let mut policy = agent.policy();
     out.save_policy(&policy)?;
     if stopped {
-        return finish_stopped(service, &mut out, &policy, agent.updates());
+        return finish_stopped(service, owner, &mut out, &policy, agent.updates());
     }
     let fin = evaluate(&mut eval_env, &mut policy, cfg.eval.episodes, cfg.seed);
-    let (kept, discarded) = {
-        let mut st = shared.lock();
-        st.last_eval = Some((fin.success_rate, st.episodes_kept));
-        st.phase = Phase::Done;
-        st.done = true;
-        (st.episodes_kept, st.episodes_discarded)
-    };
-    shared.changed.notify_all();
+    owner.st.last_eval = Some((fin.success_rate, owner.st.episodes_kept));
+    owner.finish(Phase::Done);
+    let (kept, discarded) = (owner.st.episodes_kept, owner.st.episodes_discarded);
     out.eval(kept as usize, agent.updates(), &fin)?;
-    broadcast.send(&shared, &policy, broadcast.version + 1, agent.updates(), true);
-    shared.wait_for_goodbyes(GOODBYES);
+    broadcast.send(&policy, broadcast.version + 1, agent.updates(), true);
+    owner.wait_for_goodbyes(GOODBYES);
     let report = out.finish(Report {
         episodes: kept as usize,
         discarded: discarded as usize,
@@ -173,7 +152,7 @@ pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown) -> Result<Report, 
         offline_seconds,
         ..Report::from_eval(cfg, &fin)
     })?;
-    write_status(&shared, run_dir)?;
+    write_status(&owner, run_dir)?;
     info!(
         "done: {kept} episodes kept, {discarded} discarded by actors; success {:.0}%, return {:.2}; {:.0} s; run directory {}",
         100.0 * report.success_rate,
@@ -181,13 +160,13 @@ pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown) -> Result<Report, 
         report.wall_seconds,
         run_dir.display()
     );
-    service.stop();
+    service.stop(owner);
     Ok(report)
 }
 
 /// Writes the final status to `RUN_DIR/status.json` (the object `awet status --json` prints).
-fn write_status(shared: &Shared, run_dir: &Path) -> Result<(), TrainError> {
-    let json = serde_json::to_string(&shared.status()).map_err(std::io::Error::other).map_err(io_error(run_dir))?;
+fn write_status(owner: &Owner, run_dir: &Path) -> Result<(), TrainError> {
+    let json = serde_json::to_string(&owner.st.status()).map_err(std::io::Error::other).map_err(io_error(run_dir))?;
     std::fs::write(run_dir.join("status.json"), json).map_err(io_error(run_dir))
 }
 
@@ -223,29 +202,24 @@ const GOODBYES_STOPPED: Duration = Duration::from_secs(2);
 /// `done`), waits briefly for their goodbyes, writes `status.json` (phase `stopped`) beside the
 /// metrics and the policy already written, and stops serving. No final evaluation, no
 /// `report.json`: the run did not reach its budget.
-fn finish_stopped(service: Service, out: &mut RunDir, policy: &MlpPolicy, updates: u64) -> Result<Report, TrainError> {
-    let shared = service.shared.clone();
-    let (kept, discarded) = {
-        let mut st = shared.lock();
-        st.phase = Phase::Stopped;
-        st.done = true;
-        (st.episodes_kept, st.episodes_discarded)
-    };
-    shared.changed.notify_all();
-    let version = service.broadcast.version + 1;
-    service.broadcast.send(&shared, policy, version, updates, true);
-    shared.wait_for_goodbyes(GOODBYES_STOPPED);
+fn finish_stopped(service: Service, mut owner: Owner, out: &mut RunDir, policy: &MlpPolicy, updates: u64) -> Result<Report, TrainError> {
+    owner.finish(Phase::Stopped);
+    let (kept, discarded) = (owner.st.episodes_kept, owner.st.episodes_discarded);
+    service.broadcast.send(policy, service.broadcast.version + 1, updates, true);
+    owner.wait_for_goodbyes(GOODBYES_STOPPED);
     out.flush()?;
-    write_status(&shared, out.path())?;
+    write_status(&owner, out.path())?;
     info!("stopped on request: {kept} episodes kept, {discarded} discarded by actors; policy written, no final evaluation; run directory {}", out.path().display());
-    service.stop();
+    service.stop(owner);
     Err(TrainError::Stopped { kept })
 }
 
-/// A serving learner without its trainer: the shared state, the gRPC server (with health and
-/// reflection) and the shared-memory thread. Registration opens with [`Service::open`].
+/// A serving learner without its trainer: the edges (the gRPC server with health and
+/// reflection, the shared-memory thread) and the broadcast. The state they feed is the
+/// [`Owner`] that [`Service::start`] returns beside it. Registration opens with
+/// [`Service::open`].
 pub struct Service {
-    pub shared: Arc<Shared>,
+    pub inbox: Inbox,
     /// The address the gRPC server listens on.
     pub bound: SocketAddr,
     broadcast: Broadcast,
@@ -261,52 +235,58 @@ impl std::fmt::Debug for Service {
 
 impl Service {
     /// Binds `service.listen` and starts serving status; actors that register are told to
-    /// retry until [`Service::open`]. Once `shutdown` is requested the trainer loop hears it
-    /// (as [`Work::Stop`]).
-    pub fn start(cfg: &Config, obs_dim: usize, act_dim: usize, start: Instant, shutdown: &Shutdown) -> Result<Service, TrainError> {
+    /// retry until [`Service::open`]. The owner hears a requested `shutdown` (as [`Work::Stop`]).
+    pub fn start(cfg: &Config, obs_dim: usize, act_dim: usize, start: Instant, shutdown: &Shutdown) -> Result<(Service, Owner), TrainError> {
         let listen_error = |e: String| TrainError::Listen(cfg.service.listen.clone(), e);
         let addr: SocketAddr = cfg.service.listen.parse().map_err(|_| listen_error("not an address".into()))?;
         let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().map_err(|e| listen_error(e.to_string()))?;
         let listener = runtime.block_on(tokio::net::TcpListener::bind(addr)).map_err(|e| listen_error(e.to_string()))?;
         let bound = listener.local_addr().map_err(|e| listen_error(e.to_string()))?;
-        let shared = Arc::new(Shared::new(cfg, obs_dim, act_dim, start));
-        spawn_shm(cfg, &shared, bound)?;
-        let broadcast = Broadcast { version: 0, since: 0 };
-        let server = Server::spawn(&runtime, cfg, &shared, listener, bound)?;
-        let (stop, watched) = (shutdown.clone(), Arc::clone(&shared));
-        runtime.spawn(async move {
-            stop.wait().await;
-            watched.request_stop();
-        });
-        Ok(Service { shared, bound, broadcast, server, runtime })
+        let st = State::new(cfg, obs_dim, act_dim, start);
+        let (broadcast, weights) = Broadcast::new();
+        let first = Snapshot { status: st.status(), done: false, open: false, at: Instant::now() };
+        let (inbox, queues) = inbox::inbox(st.shape, QUEUED_ROLLOUTS, first, weights);
+        let owner = Owner::new(st, queues, runtime.handle().clone(), shutdown.clone());
+        spawn_shm(cfg, &inbox, bound)?;
+        let server = Server::spawn(&runtime, cfg, &inbox, listener, bound)?;
+        Ok((Service { inbox, bound, broadcast, server, runtime }, owner))
     }
 
-    /// Publishes the first policy (version 0) and opens registration with `reply`.
-    pub fn open(&mut self, policy: &MlpPolicy, reply: Assignment) {
-        self.broadcast.send(&self.shared, policy, 0, 0, false);
-        *self.shared.register.lock().unwrap_or_else(|p| p.into_inner()) = Some(reply);
+    /// Publishes the first policy (version 0) and opens registration with `assignment`.
+    pub fn open(&mut self, owner: &mut Owner, policy: &MlpPolicy, assignment: Assignment) {
+        self.broadcast.send(policy, 0, 0, false);
+        owner.st.phase = Phase::Online;
+        owner.st.assignment = Some(assignment);
+        owner.publish();
     }
 
-    /// Stops serving (after a moment for actors to read the final weights and acks).
-    pub fn stop(self) {
+    /// Waits until at least `n` episodes are in D_A (or `timeout` passes); returns how many
+    /// are. The owner must be serving on another thread.
+    pub fn wait_until_kept(&self, n: u64, timeout: Duration) -> u64 {
+        self.runtime.block_on(self.inbox.wait_until_kept(n, timeout))
+    }
+
+    /// Stops serving: the owner goes first (what still waits for it is answered "finished"),
+    /// then, after a moment for actors to read the final weights and acks, the server.
+    pub fn stop(self, owner: Owner) {
+        drop(owner);
         self.server.stop(self.runtime);
     }
 }
 
 /// Starts the shared-memory transport on its own thread (iceoryx2 ports stay on the thread that
 /// made them), when shm is on; it reads the weights from the same `watch` as gRPC.
-fn spawn_shm(cfg: &Config, shared: &Arc<Shared>, bound: SocketAddr) -> Result<(), TrainError> {
+fn spawn_shm(cfg: &Config, inbox: &Inbox, bound: SocketAddr) -> Result<(), TrainError> {
     if !cfg.service.shm {
         return Ok(());
     }
-    let rx = shared.weights();
-    let shared = shared.clone();
+    let inbox = inbox.clone();
     let (max_actors, buffer) = (cfg.service.shm_max_actors, cfg.service.shm_buffer);
     let port = bound.port();
     let (ready_tx, ready_rx) = std::sync::mpsc::channel();
     std::thread::Builder::new()
         .name("shm".into())
-        .spawn(move || shm::serve(&shared, port, max_actors, buffer, rx, ready_tx))
+        .spawn(move || shm::serve(&inbox, port, max_actors, buffer, ready_tx))
         .map_err(|e| TrainError::Listen(bound.to_string(), e.to_string()))?;
     match ready_rx.recv() {
         Ok(Ok(())) => Ok(()),

@@ -12,21 +12,20 @@ use awet_proto::shm;
 use crossbeam_channel::SendTimeoutError;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
-use tokio::sync::watch;
 use tracing::warn;
 
+use super::inbox::Inbox;
 use super::ingest::IngestError;
-use super::state::Shared;
 
 /// Serves until the process ends. `ready` hears whether the services could be made.
 pub fn serve(
-    shared: &Shared,
+    inbox: &Inbox,
     port: u16,
     max_actors: usize,
     buffer: usize,
-    mut weights: watch::Receiver<Arc<Weights>>,
     ready: Sender<Result<(), String>>,
 ) {
+    let mut weights = inbox.weights();
     let ports = (|| {
         let node = {
             set_log_level(LogLevel::Error);
@@ -56,9 +55,8 @@ pub fn serve(
         scope.spawn(move || {
             for m in from_reader {
                 let result = match m {
-                    Ok(ActorMessage::Rollout(r)) => shared.ingest(r),
-                    Ok(ActorMessage::Discarded(d)) => shared.discarded(d),
-                    Err((actor, episode, e)) => Err(shared.reject_malformed(actor, episode, e)),
+                    Ok(m) => inbox.submit_blocking(m),
+                    Err((actor, episode, e)) => Err(inbox.reject(Some((actor, episode)), e)),
                 };
                 match result {
                     Ok(()) | Err(IngestError::Done) => {}

@@ -1,14 +1,13 @@
-//! The service's shared state: D_A, the counters, the actors' records and the registration
-//! reply, behind one lock, and what the trainer loop asks of it (work, updates, goodbyes) and
-//! status queries read.
+//! The service's training state: D_A, the counters, the actors' records and the assignment
+//! registration hands out. One thread owns it (the trainer loop, through
+//! [`super::owner::Owner`]); nothing here locks. What the transports see of it is the snapshot
+//! the owner publishes.
 
 use std::collections::{BTreeMap, HashSet, VecDeque};
-use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
-use awet_common::protocol::{ActorStatus, Assignment, Registration, Status, TransportKind, Weights};
+use awet_common::protocol::{ActorStatus, Assignment, Registration, Shape, Status, TransportKind, WireError};
 use serde::Serialize;
-use tokio::sync::watch;
 use tracing::{info, warn};
 
 use crate::agent::UpdateMetrics;
@@ -16,7 +15,6 @@ use crate::buffer::AgentBuffer;
 use crate::config::Config;
 use crate::offline::Phase;
 use crate::report::{Means, Summary};
-
 
 /// Actor ids are below this (they index per-actor records and the seed stride).
 pub const MAX_ACTOR_ID: u32 = 1 << 16;
@@ -68,8 +66,44 @@ pub(super) fn metrics_line(sum: &Summary, episode: IngestLine, updates: u64, wal
     MetricsLine { episode, updates, means: sum.means(), wall_seconds }
 }
 
+/// Why a registration was refused.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum Refusal {
+    #[error("actor_id {0} is not below {MAX_ACTOR_ID}")]
+    ActorId(u32),
+    #[error("{0}")]
+    Wire(#[from] WireError),
+    #[error("this learner runs without the shm transport (service.shm = false)")]
+    NoShm,
+    #[error("the learner is in its offline stage ({0})")]
+    Offline(String),
+    #[error("lockstep mode takes exactly one actor")]
+    Lockstep,
+    #[error("the run is finished")]
+    Finished,
+}
+
+/// What the trainer loop does next.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Work {
+    /// One more update is due.
+    Update,
+    /// Caught up with the data: publish the updates made since the last version.
+    Publish,
+    /// The budget is kept (or the discard cap reached, or a stop requested).
+    Stop,
+    /// Nothing to do until a rollout arrives.
+    Wait,
+}
+
+/// The training state of a service run.
 #[derive(Debug)]
 pub(super) struct State {
+    pub(super) cfg: Config,
+    pub(super) shape: Shape,
+    pub(super) start: Instant,
+    /// What registration returns; `None` during the offline stage (actors wait and retry).
+    pub(super) assignment: Option<Assignment>,
     pub(super) phase: Phase,
     pub(super) d_a: AgentBuffer,
     pub(super) expert_len: usize,
@@ -88,46 +122,33 @@ pub(super) struct State {
     pub(super) done: bool,
     /// A stop was requested (SIGINT, SIGTERM): the trainer loop ends at its next step.
     pub(super) stop_requested: bool,
-    /// Tickets of the rollouts waiting in ingest, oldest first; only the oldest may be stored,
-    /// so held actors are admitted in arrival order.
-    pub(super) waiting: VecDeque<u64>,
-    pub(super) next_ticket: u64,
 }
 
-/// Why a registration was refused.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-pub enum Refusal {
-    #[error("actor_id {0} is not below {MAX_ACTOR_ID}")]
-    ActorId(u32),
-    #[error("{0}")]
-    Wire(#[from] awet_common::protocol::WireError),
-    #[error("this learner runs without the shm transport (service.shm = false)")]
-    NoShm,
-    #[error("the learner is in its offline stage ({0})")]
-    Offline(&'static str),
-    #[error("lockstep mode takes exactly one actor")]
-    Lockstep,
-}
-
-/// What every request handler and the trainer thread share.
-#[derive(Debug)]
-pub struct Shared {
-    pub(super) cfg: Config,
-    pub(super) obs_dim: usize,
-    pub(super) act_dim: usize,
-    /// What registration returns; `None` during the offline stage (actors wait and retry).
-    pub(super) register: Mutex<Option<Assignment>>,
-    pub(super) state: Mutex<State>,
-    pub(super) changed: Condvar,
-    pub(super) weights: watch::Sender<Arc<Weights>>,
-    pub(super) start: Instant,
-}
-
-impl Shared {
-    pub(super) fn lock(&self) -> MutexGuard<'_, State> {
-        // A panic while holding the lock is a bug; the data behind it stays consistent enough
-        // to report status and stop.
-        self.state.lock().unwrap_or_else(|p| p.into_inner())
+impl State {
+    pub(super) fn new(cfg: &Config, obs_dim: usize, act_dim: usize, start: Instant) -> State {
+        State {
+            cfg: cfg.clone(),
+            shape: Shape { steps: cfg.online.episode_steps, obs_dim, act_dim },
+            start,
+            assignment: None,
+            phase: Phase::PretrainCritic,
+            d_a: AgentBuffer::new(obs_dim, act_dim, cfg.online.buffer_size),
+            expert_len: 0,
+            episodes_kept: 0,
+            episodes_discarded: 0,
+            steps_kept: 0,
+            updates: 0,
+            version: 0,
+            actors: BTreeMap::new(),
+            rejected: 0,
+            max_lag: 0,
+            last_eval: None,
+            last: UpdateMetrics::default(),
+            pending: VecDeque::new(),
+            rate: VecDeque::new(),
+            done: false,
+            stop_requested: false,
+        }
     }
 
     pub(super) fn update_target(&self, steps: u64) -> u64 {
@@ -140,7 +161,7 @@ impl Shared {
     }
 
     /// Registers (or re-registers) an actor.
-    pub fn register(&self, r: Registration) -> Result<Assignment, Refusal> {
+    pub(super) fn register(&mut self, r: Registration) -> Result<Assignment, Refusal> {
         let Registration { actor: actor_id, transport } = r;
         if actor_id >= MAX_ACTOR_ID {
             return Err(Refusal::ActorId(actor_id));
@@ -148,14 +169,13 @@ impl Shared {
         if transport == TransportKind::Shm && !self.cfg.service.shm {
             return Err(Refusal::NoShm);
         }
-        let Some(mut reply) = self.register.lock().unwrap_or_else(|p| p.into_inner()).clone() else {
-            return Err(Refusal::Offline(self.lock().phase.name()));
+        let Some(mut reply) = self.assignment.clone() else {
+            return Err(Refusal::Offline(self.phase.name().to_owned()));
         };
-        let mut st = self.lock();
-        if self.cfg.service.lockstep && st.actors.keys().any(|&id| id != actor_id) {
+        if self.cfg.service.lockstep && self.actors.keys().any(|&id| id != actor_id) {
             return Err(Refusal::Lockstep);
         }
-        let rec = st.actors.entry(actor_id).or_insert_with(|| ActorRecord {
+        let rec = self.actors.entry(actor_id).or_insert_with(|| ActorRecord {
             transport,
             kept: 0,
             discarded: 0,
@@ -172,29 +192,28 @@ impl Shared {
         rec.last_seen = Instant::now();
         rec.stopped = false;
         reply.next_episode = rec.next_episode;
-        reply.policy_version = st.version;
+        reply.policy_version = self.version;
         Ok(reply)
     }
 
     /// What the learner is doing now.
-    pub fn status(&self) -> Status {
-        let st = self.lock();
+    pub(super) fn status(&self) -> Status {
         let now = Instant::now();
-        let ups = match (st.rate.front(), st.rate.back()) {
+        let ups = match (self.rate.front(), self.rate.back()) {
             (Some(a), Some(b)) if b.0 > a.0 => (b.1 - a.1) as f64 / (b.0 - a.0).as_secs_f64(),
             _ => 0.0,
         };
         Status {
-            phase: st.phase.name().to_owned(),
+            phase: self.phase.name().to_owned(),
             task: self.cfg.task.to_string(),
-            episodes_kept: st.episodes_kept,
-            episodes_discarded: st.episodes_discarded,
-            steps_kept: st.steps_kept,
-            steps_discarded: st.episodes_discarded * (self.cfg.online.episode_steps as u64 / 2),
-            updates: st.updates,
+            episodes_kept: self.episodes_kept,
+            episodes_discarded: self.episodes_discarded,
+            steps_kept: self.steps_kept,
+            steps_discarded: self.episodes_discarded * (self.cfg.online.episode_steps as u64 / 2),
+            updates: self.updates,
             updates_per_second: ups,
-            policy_version: st.version,
-            actors: st
+            policy_version: self.version,
+            actors: self
                 .actors
                 .iter()
                 .map(|(&id, r)| ActorStatus {
@@ -209,159 +228,65 @@ impl Shared {
                     stopped: r.stopped,
                 })
                 .collect(),
-            last_eval_success: st.last_eval.map(|e| e.0),
-            last_eval_episodes: st.last_eval.map_or(0, |e| e.1),
-            a_a: st.last.a_a,
-            q_agent: st.last.q_agent,
-            q_expert: st.last.q_expert,
-            agent_buffer: st.d_a.len() as u64,
-            expert_buffer: st.expert_len as u64,
-            rejected: st.rejected,
+            last_eval_success: self.last_eval.map(|e| e.0),
+            last_eval_episodes: self.last_eval.map_or(0, |e| e.1),
+            a_a: self.last.a_a,
+            q_agent: self.last.q_agent,
+            q_expert: self.last.q_expert,
+            agent_buffer: self.d_a.len() as u64,
+            expert_buffer: self.expert_len as u64,
+            rejected: self.rejected,
             episode_budget: self.cfg.online.episodes as u64,
             wall_seconds: self.start.elapsed().as_secs_f64(),
-            max_lag: st.max_lag,
+            max_lag: self.max_lag,
         }
     }
 
-    /// Waits until at least `n` episodes are in D_A (or `timeout` passes); returns how many are.
-    pub fn wait_until_kept(&self, n: u64, timeout: Duration) -> u64 {
-        let deadline = Instant::now() + timeout;
-        let mut st = self.lock();
-        while st.episodes_kept < n {
-            let left = deadline.saturating_duration_since(Instant::now());
-            if left.is_zero() {
-                break;
-            }
-            st = self.changed.wait_timeout(st, left).map(|(g, _)| g).unwrap_or_else(|p| p.into_inner().0);
+    /// What the trainer does next: an update when one is due (the trainer never runs ahead of
+    /// its data), a publication when it has caught up with updates not yet published
+    /// (`unpublished`), a stop when the run is over, else a wait for data.
+    pub(super) fn work(&self, unpublished: bool) -> Work {
+        if self.stop_requested {
+            info!("stopping: a stop was requested");
+            return Work::Stop;
         }
-        st.episodes_kept
+        if self.updates < self.update_target(self.steps_kept) {
+            return Work::Update;
+        }
+        if self.episodes_kept >= self.cfg.online.episodes as u64 {
+            return Work::Stop;
+        }
+        // The single-process trainer's cap on attempts.
+        let cap = self.cfg.online.max_attempts() as u64;
+        if self.episodes_kept + self.episodes_discarded >= cap {
+            warn!("stopping: {} episodes kept and {} discarded by ET, the cap of {cap} attempts", self.episodes_kept, self.episodes_discarded);
+            return Work::Stop;
+        }
+        // Caught up: publish (so actors, the lockstep one in particular, get the newest),
+        // then wait for data.
+        if unpublished { Work::Publish } else { Work::Wait }
     }
 
-    /// Whether the run has finished.
-    pub fn is_done(&self) -> bool {
-        self.lock().done
-    }
-
-    /// The newest weights.
-    pub fn weights(&self) -> watch::Receiver<Arc<Weights>> {
-        self.weights.subscribe()
-    }
-}
-
-/// What the trainer thread does next.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(super) enum Work {
-    /// One more update is due.
-    Update,
-    /// Caught up with the data: publish the updates made since the last version.
-    Publish,
-    /// The budget is kept (or the discard cap reached, or a stop requested).
-    Stop,
-}
-
-impl Shared {
-    pub(super) fn new(cfg: &Config, obs_dim: usize, act_dim: usize, start: Instant) -> Shared {
-        let (weights, _) = watch::channel(Arc::new(Weights { version: 0, updates: 0, done: false, policy: awet_common::mlp::MlpPolicy::from_dense(Vec::new()) }));
-        Shared {
-            cfg: cfg.clone(),
-            obs_dim,
-            act_dim,
-            register: Mutex::new(None),
-            state: Mutex::new(State {
-                phase: Phase::PretrainCritic,
-                d_a: AgentBuffer::new(obs_dim, act_dim, cfg.online.buffer_size),
-                expert_len: 0,
-                episodes_kept: 0,
-                episodes_discarded: 0,
-                steps_kept: 0,
-                updates: 0,
-                version: 0,
-                actors: BTreeMap::new(),
-                rejected: 0,
-                max_lag: 0,
-                last_eval: None,
-                last: UpdateMetrics::default(),
-                pending: VecDeque::new(),
-                rate: VecDeque::new(),
-                done: false,
-                stop_requested: false,
-                waiting: VecDeque::new(),
-                next_ticket: 0,
-            }),
-            changed: Condvar::new(),
-            weights,
-            start,
+    /// Records a finished update (status, rate) and takes the next ingested episode to log
+    /// when none is waiting in `line_episode`.
+    pub(super) fn record_update(&mut self, updates: u64, m: UpdateMetrics, line_episode: &mut Option<IngestLine>) {
+        self.updates = updates;
+        self.last = m;
+        let now = Instant::now();
+        self.rate.push_back((now, updates));
+        while self.rate.front().is_some_and(|f| now.duration_since(f.0) > Duration::from_secs(10)) {
+            self.rate.pop_front();
+        }
+        if line_episode.is_none() {
+            *line_episode = self.pending.pop_front();
         }
     }
 
-    /// Waits until an update is due (the trainer never runs ahead of its data), the trainer has
-    /// caught up with updates not yet published (`unpublished`), or the run is over.
-    pub(super) fn wait_for_work(&self, unpublished: bool) -> Work {
-        let budget = self.cfg.online.episodes as u64;
-        let mut st = self.lock();
-        loop {
-            if st.stop_requested {
-                info!("stopping: a stop was requested");
-                return Work::Stop;
-            }
-            if st.updates < self.update_target(st.steps_kept) {
-                return Work::Update;
-            }
-            if st.episodes_kept >= budget {
-                return Work::Stop;
-            }
-            // The single-process trainer's cap on attempts.
-            if st.episodes_kept + st.episodes_discarded >= self.cfg.online.max_attempts() as u64 {
-                warn!("stopping: {} episodes kept and {} discarded by ET, the cap of {} attempts", st.episodes_kept, st.episodes_discarded, self.cfg.online.max_attempts());
-                return Work::Stop;
-            }
-            // Caught up: publish (so actors, the lockstep one in particular, get the newest),
-            // then wait for data.
-            if unpublished {
-                return Work::Publish;
-            }
-            st = self.changed.wait_timeout(st, Duration::from_millis(100)).map(|(g, _)| g).unwrap_or_else(|p| p.into_inner().0);
-        }
-    }
-
-    /// Records a finished update (status, rate), takes the next ingested episode to log when
-    /// none is waiting in `line_episode`, and wakes ingest.
-    pub(super) fn record_update(&self, updates: u64, m: UpdateMetrics, line_episode: &mut Option<IngestLine>) {
-        {
-            let mut st = self.lock();
-            st.updates = updates;
-            st.last = m;
-            let now = Instant::now();
-            st.rate.push_back((now, updates));
-            while st.rate.front().is_some_and(|f| now.duration_since(f.0) > Duration::from_secs(10)) {
-                st.rate.pop_front();
-            }
-            if line_episode.is_none() {
-                *line_episode = st.pending.pop_front();
-            }
-        }
-        self.changed.notify_all();
-    }
-
-    /// Asks the trainer loop to stop (a requested shutdown).
-    pub(super) fn request_stop(&self) {
-        self.lock().stop_requested = true;
-        self.changed.notify_all();
-    }
-
-    /// Waits for every actor's goodbye, so the counts written next include all it shipped. An
-    /// actor that has sent nothing for 10 s since the run ended (killed, or cut off) is not
-    /// waited for; nor is anyone past `limit`. Silence before the end does not count: an actor held
-    /// back by the update ratio is silent while its rollout waits.
-    pub(super) fn wait_for_goodbyes(&self, limit: Duration) {
-        let done_at = Instant::now();
-        while done_at.elapsed() < limit {
-            let st = self.lock();
-            if st.actors.values().all(|a| a.stopped || a.last_seen.max(done_at).elapsed() > Duration::from_secs(10)) {
-                break;
-            }
-            drop(st);
-            std::thread::sleep(Duration::from_millis(20));
-        }
+    /// Whether every actor has said goodbye, or is not worth waiting for: one that has sent
+    /// nothing for 10 s since the run ended (`done_at`; killed, or cut off). Silence before the
+    /// end does not count: an actor held back by the update ratio is silent while its rollout
+    /// waits.
+    pub(super) fn goodbyes_said(&self, done_at: Instant) -> bool {
+        self.actors.values().all(|a| a.stopped || a.last_seen.max(done_at).elapsed() > Duration::from_secs(10))
     }
 }

@@ -1,0 +1,163 @@
+//! The inbox: how the transports reach the one owner of the training state. Both edges (the
+//! gRPC handlers and the shared-memory thread) check a message against the run's shape, then
+//! send it here: rollouts into one bounded FIFO queue (a full queue makes the sender wait, which
+//! is the backpressure, and the queue's order is the arrival order), registrations and discard
+//! reports into a control queue the owner always reads. Each message carries a reply channel.
+//! What the edges read back (status, done, the policy version) is the snapshot the owner
+//! publishes after every change; the weights come from the broadcast's `watch`.
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use awet_common::protocol::{ActorMessage, Assignment, Registration, Rollout, Shape, Status, Weights, WireError};
+use tokio::sync::{mpsc, oneshot, watch};
+
+use super::ingest::IngestError;
+use super::state::Refusal;
+
+/// Rollouts queued for the owner beyond the one it holds; senders past these wait in order.
+pub(super) const QUEUED_ROLLOUTS: usize = 1;
+
+pub(super) type Reply<T> = oneshot::Sender<T>;
+
+/// A checked rollout and where its answer goes.
+pub(super) type Envelope = (Rollout, Reply<Result<(), IngestError>>);
+
+/// What the owner answers besides rollouts.
+#[derive(Debug)]
+pub(super) enum Control {
+    Register(Registration, Reply<Result<Assignment, Refusal>>),
+    Discarded(awet_common::protocol::Discarded, Reply<Result<(), IngestError>>),
+    /// A message the edge refused, counted against the actor it names.
+    Rejected(Option<u32>),
+}
+
+/// What the owner last published.
+#[derive(Debug, Clone)]
+pub(super) struct Snapshot {
+    pub(super) status: Status,
+    /// The run is over (done or stopped).
+    pub(super) done: bool,
+    /// Registration is open (the offline stage is over).
+    pub(super) open: bool,
+    pub(super) at: Instant,
+}
+
+/// The receiving ends, for the owner.
+#[derive(Debug)]
+pub(super) struct Queues {
+    pub(super) rollouts: mpsc::Receiver<Envelope>,
+    pub(super) control: mpsc::UnboundedReceiver<Control>,
+    pub(super) snapshot: watch::Sender<Arc<Snapshot>>,
+}
+
+/// The sending ends, for the transports' edges.
+#[derive(Debug, Clone)]
+pub struct Inbox {
+    shape: Shape,
+    rollouts: mpsc::Sender<Envelope>,
+    control: mpsc::UnboundedSender<Control>,
+    snapshot: watch::Receiver<Arc<Snapshot>>,
+    weights: watch::Receiver<Arc<Weights>>,
+}
+
+/// An inbox and its queues (room for `queued` rollouts); `first` is the snapshot to show
+/// before the owner publishes one.
+pub(super) fn inbox(shape: Shape, queued: usize, first: Snapshot, weights: watch::Receiver<Arc<Weights>>) -> (Inbox, Queues) {
+    let (rollouts_tx, rollouts) = mpsc::channel(queued);
+    let (control_tx, control) = mpsc::unbounded_channel();
+    let (snapshot, snapshot_rx) = watch::channel(Arc::new(first));
+    (Inbox { shape, rollouts: rollouts_tx, control: control_tx, snapshot: snapshot_rx, weights }, Queues { rollouts, control, snapshot })
+}
+
+impl Inbox {
+    /// Registers an actor (refused while the learner is in its offline stage).
+    pub async fn register(&self, r: Registration) -> Result<Assignment, Refusal> {
+        let snap = Arc::clone(&self.snapshot.borrow());
+        if !snap.open {
+            // The owner is busy with the offline stage: the actor retries.
+            return Err(Refusal::Offline(snap.status.phase.clone()));
+        }
+        let (tx, rx) = oneshot::channel();
+        self.control.send(Control::Register(r, tx)).map_err(|_| Refusal::Finished)?;
+        rx.await.unwrap_or(Err(Refusal::Finished))
+    }
+
+    /// Delivers a message and waits for the owner's answer. A rollout is checked against the
+    /// run's shape first, and waits its turn in the queue while the learner holds the actors
+    /// back.
+    pub async fn submit(&self, m: ActorMessage) -> Result<(), IngestError> {
+        let (tx, rx) = oneshot::channel();
+        match m {
+            ActorMessage::Rollout(r) => {
+                self.check(&r)?;
+                self.rollouts.send((r, tx)).await.map_err(|_| IngestError::Done)?;
+            }
+            ActorMessage::Discarded(d) => self.control.send(Control::Discarded(d, tx)).map_err(|_| IngestError::Done)?,
+        }
+        rx.await.unwrap_or(Err(IngestError::Done))
+    }
+
+    /// [`Inbox::submit`] for a thread outside the async runtime (the shared-memory edge).
+    pub fn submit_blocking(&self, m: ActorMessage) -> Result<(), IngestError> {
+        let (tx, rx) = oneshot::channel();
+        match m {
+            ActorMessage::Rollout(r) => {
+                self.check(&r)?;
+                self.rollouts.blocking_send((r, tx)).map_err(|_| IngestError::Done)?;
+            }
+            ActorMessage::Discarded(d) => self.control.send(Control::Discarded(d, tx)).map_err(|_| IngestError::Done)?,
+        }
+        rx.blocking_recv().unwrap_or(Err(IngestError::Done))
+    }
+
+    fn check(&self, r: &Rollout) -> Result<(), IngestError> {
+        r.check(self.shape).map_err(|e| self.reject(Some((r.actor, r.episode)), e))
+    }
+
+    /// Counts a message the edge refused (against the actor and episode it names, if any) and
+    /// says why.
+    pub fn reject(&self, from: Option<(u32, u64)>, source: WireError) -> IngestError {
+        let _ = self.control.send(Control::Rejected(from.map(|f| f.0)));
+        match from {
+            Some((actor, episode)) => IngestError::Malformed { actor, episode, source },
+            None => IngestError::Undecodable(source),
+        }
+    }
+
+    /// What the learner is doing (its wall time and the actors' silences brought up to now).
+    pub fn status(&self) -> Status {
+        let snap = Arc::clone(&self.snapshot.borrow());
+        let since = snap.at.elapsed().as_secs_f64();
+        let mut status = snap.status.clone();
+        status.wall_seconds += since;
+        for a in &mut status.actors {
+            a.last_seen_seconds += since;
+        }
+        status
+    }
+
+    /// The run is over.
+    pub fn is_done(&self) -> bool {
+        self.snapshot.borrow().done
+    }
+
+    /// The newest policy version the owner has recorded.
+    pub fn policy_version(&self) -> u64 {
+        self.snapshot.borrow().status.policy_version
+    }
+
+    /// The newest weights.
+    pub fn weights(&self) -> watch::Receiver<Arc<Weights>> {
+        self.weights.clone()
+    }
+
+    /// Waits until at least `n` episodes are in D_A (or `timeout` passes); returns how many
+    /// are.
+    pub async fn wait_until_kept(&self, n: u64, timeout: Duration) -> u64 {
+        let mut rx = self.snapshot.clone();
+        let _ = tokio::time::timeout(timeout, rx.wait_for(|s| s.status.episodes_kept >= n)).await;
+        let kept = rx.borrow().status.episodes_kept;
+        kept
+    }
+}
