@@ -264,6 +264,17 @@ impl AgentBuffer {
     pub fn sample_into(&self, rng: &mut impl Rng, n: usize, out: &mut Batch) {
         self.store.sample_into(self.len, rng, n, out);
     }
+
+    /// Transition `i` in the order stored (0: the oldest still held): obs, action, reward,
+    /// next obs, done.
+    pub fn transition(&self, i: usize) -> Option<(&[f32], &[f32], f32, &[f32], bool)> {
+        if i >= self.len {
+            return None;
+        }
+        let j = (self.head + self.capacity - self.len + i) % self.capacity;
+        let (o, a, s) = (self.store.obs_dim, self.store.act_dim, &self.store);
+        Some((&s.obs[j * o..(j + 1) * o], &s.act[j * a..(j + 1) * a], s.rew[j], &s.next_obs[j * o..(j + 1) * o], s.done[j] != 0.0))
+    }
 }
 
 #[cfg(test)]

@@ -32,13 +32,13 @@ use broadcast::Broadcast;
 use evaluator::{log_eval, Evaluator};
 use grpc::Server;
 use inbox::{Snapshot, QUEUED_ROLLOUTS};
-use state::{metrics_line, IngestLine, State, Work};
+use state::{metrics_line, State, Work};
 
 pub use grpc::LearnerService;
 pub use inbox::Inbox;
 pub use ingest::IngestError;
 pub use owner::Owner;
-pub use state::{Refusal, MAX_ACTOR_ID};
+pub use state::{IngestLine, Refusal, MAX_ACTOR_ID};
 
 /// Runs the learner as a service: offline stage, serve, train until the budget is kept, write
 /// the run directory, tell the actors to stop. A requested `shutdown` ends the run early and
@@ -258,6 +258,12 @@ impl Service {
         owner.st.phase = Phase::Online;
         owner.st.assignment = Some(assignment);
         owner.publish();
+    }
+
+    /// Sends a policy version to both transports (the trainer loop's broadcast does this in a
+    /// run; tools and tests that serve without one call it).
+    pub fn send_weights(&self, policy: &MlpPolicy, version: u64, updates: u64, done: bool) {
+        self.broadcast.send(policy, version, updates, done);
     }
 
     /// Waits until at least `n` episodes are in D_A (or `timeout` passes); returns how many

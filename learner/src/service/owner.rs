@@ -48,6 +48,16 @@ impl Owner {
         self.queues.snapshot.send_replace(Arc::new(Snapshot { status: self.st.status(), done: self.st.done, open: self.st.assignment.is_some(), at: Instant::now() }));
     }
 
+    /// D_A, for inspection (the transport conformance tests read what was stored).
+    pub fn agent_buffer(&self) -> &crate::buffer::AgentBuffer {
+        &self.st.d_a
+    }
+
+    /// The ingested episodes whose metrics lines are not written yet, oldest first.
+    pub fn ingested(&self) -> impl Iterator<Item = &super::state::IngestLine> {
+        self.st.pending.iter()
+    }
+
     pub(super) fn set_phase(&mut self, phase: Phase) {
         self.st.phase = phase;
         self.publish();
@@ -166,9 +176,9 @@ impl Owner {
         }
     }
 
-    /// Ends the run: no rollout is stored from now on; those held or queued are refused as
-    /// late when they are answered.
-    pub(super) fn finish(&mut self, phase: Phase) {
+    /// Ends the run (`phase`: done or stopped): no rollout is stored from now on; those held
+    /// or queued are refused as late when they are answered.
+    pub fn finish(&mut self, phase: Phase) {
         self.st.phase = phase;
         self.st.done = true;
         self.serve(Duration::ZERO);

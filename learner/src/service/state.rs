@@ -36,18 +36,19 @@ pub(super) struct ActorRecord {
     pub(super) discards_through: Option<u64>,
 }
 
-/// One ingested episode, waiting for its updates to be logged.
-#[derive(Debug, Clone, Serialize)]
-pub(super) struct IngestLine {
-    pub(super) kept_index: u64,
-    pub(super) actor: u32,
-    pub(super) episode: u64,
-    pub(super) episode_seed: u64,
-    pub(super) policy_version: u64,
-    pub(super) lag: u64,
-    pub(super) episode_return: f64,
-    pub(super) dtw: Option<f64>,
-    pub(super) steps: usize,
+/// One ingested episode, waiting for its updates to be logged (the first fields of its
+/// `metrics.jsonl` line).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct IngestLine {
+    pub kept_index: u64,
+    pub actor: u32,
+    pub episode: u64,
+    pub episode_seed: u64,
+    pub policy_version: u64,
+    pub lag: u64,
+    pub episode_return: f64,
+    pub dtw: Option<f64>,
+    pub steps: usize,
 }
 
 /// One line of `metrics.jsonl` in a service run: the episode and the mean metrics of the

@@ -1,0 +1,325 @@
+//! One conformance suite, run on both transports: the same cases through the actor's real
+//! `GrpcTransport` and `ShmTransport` into the learner's real service (tonic server, iceoryx2
+//! thread, the owner of D_A serving on its own thread, as the trainer loop does between
+//! updates). What must hold whichever way a rollout travels: it arrives intact and once; a
+//! broken or spoofed one is counted and stores nothing; discard reports count once; goodbyes are
+//! heard; the weights arrive as published; after the end, a rollout is refused as late.
+//!
+//! Where the transports differ by design it is said: gRPC acknowledges each message (a refused
+//! rollout is an error at the actor), shared memory does not (the learner counts it alone).
+
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use awet_actor::grpc::{register, spawn_weights, GrpcTransport};
+use awet_actor::shm::ShmTransport;
+use awet_actor::transport::{Flow, Transport};
+use awet_common::mlp::MlpPolicy;
+use awet_common::protocol::{Discarded, Rollout, Status, TransportKind};
+use awet_common::shutdown::Shutdown;
+use awet_common::tasks::{AnyEnv, Env, TaskName};
+use awet_learner::agent::Agent;
+use awet_learner::config::Config;
+use awet_learner::offline::Phase;
+use awet_learner::service::{assignment, Owner, Service};
+
+const T: usize = 10;
+
+/// A learner service without a trainer: the owner serves on its own thread until taken back.
+struct Learner {
+    service: Service,
+    stop: Arc<AtomicBool>,
+    serving: Option<JoinHandle<Owner>>,
+    rt: tokio::runtime::Runtime,
+    url: String,
+    policy: MlpPolicy,
+    dims: (usize, usize),
+}
+
+impl Learner {
+    fn start() -> Learner {
+        let env = AnyEnv::new(TaskName::Pendulum).expect("pendulum");
+        let dims = (env.spec().obs_dim, env.spec().act_dim());
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/configs/pendulum.toml");
+        let overrides = ["actors.local=0", "service.listen=\"127.0.0.1:0\"", &format!("online.episode_steps={T}"), "online.episodes=1000"].map(str::to_owned);
+        let cfg = Config::load(&path, &overrides).unwrap_or_else(|e| panic!("{e}"));
+        let (mut service, mut owner) = Service::start(&cfg, dims.0, dims.1, Instant::now(), &Shutdown::new()).unwrap_or_else(|e| panic!("{e}"));
+        let policy = Agent::new(&cfg, dims.0, dims.1).policy();
+        service.open(&mut owner, &policy, assignment(&cfg, dims.0, dims.1, Some(service.bound.port())));
+        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().expect("runtime");
+        let url = format!("http://{}", service.bound);
+        let mut l = Learner { service, stop: Arc::new(AtomicBool::new(false)), serving: None, rt, url, policy, dims };
+        l.serve(owner);
+        l
+    }
+
+    fn serve(&mut self, mut owner: Owner) {
+        self.stop.store(false, Ordering::SeqCst);
+        let stop = Arc::clone(&self.stop);
+        self.serving = Some(std::thread::spawn(move || {
+            while !stop.load(Ordering::SeqCst) {
+                owner.serve(Duration::from_millis(5));
+            }
+            owner
+        }));
+    }
+
+    /// Takes the owner back (it stops serving) to look at what it stored.
+    fn owner(&mut self) -> Owner {
+        self.stop.store(true, Ordering::SeqCst);
+        self.serving.take().expect("serving").join().expect("the owner's thread")
+    }
+
+    /// An actor's transport of `kind`, registered as `actor`.
+    fn transport(&self, kind: TransportKind, actor: u32) -> Box<dyn Transport> {
+        let patience = Duration::from_secs(10);
+        let (_, assigned) = self.rt.block_on(register(&self.url, actor, kind, patience)).unwrap_or_else(|e| panic!("{e}"));
+        match kind {
+            TransportKind::Shm => Box::new(ShmTransport::open(&assigned, patience).unwrap_or_else(|e| panic!("{e}"))),
+            TransportKind::Grpc => {
+                let feed = spawn_weights(self.rt.handle(), self.url.clone(), actor, assigned.shape, patience);
+                Box::new(GrpcTransport::new(self.rt.handle().clone(), &self.url, actor, feed, patience))
+            }
+        }
+    }
+
+    /// Waits (bounded) until the status satisfies `what`.
+    fn wait_for(&self, what: &str, ok: impl Fn(&Status) -> bool) -> Status {
+        let start = Instant::now();
+        loop {
+            let s = self.service.inbox.status();
+            if ok(&s) {
+                return s;
+            }
+            assert!(start.elapsed() < Duration::from_secs(20), "{what}: not within 20 s; status {s:?}");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    fn end(mut self) {
+        let owner = self.owner();
+        self.service.stop(owner);
+    }
+}
+
+/// A rollout of `actor`'s episode `episode` whose every value is distinct and exact in f32.
+fn rollout(dims: (usize, usize), actor: u32, episode: u64) -> Rollout {
+    let (o, a) = dims;
+    let v = |n: usize, base: f32| (0..n).map(|i| base + i as f32 / 64.0).collect::<Vec<f32>>();
+    let act = (0..T * a).map(|i| (i as f32 / 64.0).min(1.0) - 0.5).collect();
+    Rollout {
+        actor,
+        episode,
+        episode_seed: 1000 + episode,
+        policy_version: 0,
+        dtw: Some(0.25 + episode as f64),
+        episode_return: -2.5 - episode as f64,
+        discarded_since_last: 0,
+        steps: T,
+        obs: v(T * o, episode as f32),
+        act,
+        rew: v(T, -1.0 - episode as f32),
+        next_obs: v(T * o, 0.5 + episode as f32),
+    }
+}
+
+fn actor_status(s: &Status, id: u32) -> awet_common::protocol::ActorStatus {
+    s.actors.iter().find(|a| a.id == id).cloned().unwrap_or_else(|| panic!("actor {id} in {s:?}"))
+}
+
+/// Each case, once per transport.
+macro_rules! conformance {
+    ($($case:ident),* $(,)?) => {
+        mod grpc {
+            $(#[test] fn $case() { super::$case(awet_common::protocol::TransportKind::Grpc) })*
+        }
+        mod shm {
+            $(#[test] fn $case() { super::$case(awet_common::protocol::TransportKind::Shm) })*
+        }
+    };
+}
+
+conformance!(
+    rollouts_arrive_intact_with_their_identity,
+    a_resent_rollout_is_stored_once,
+    broken_rollouts_are_counted_and_store_nothing,
+    a_spoofed_actor_id_is_refused,
+    discard_reports_count_once_and_goodbyes_are_heard,
+    weights_arrive_as_published,
+    after_the_end_a_rollout_is_refused_as_late,
+);
+
+fn rollouts_arrive_intact_with_their_identity(kind: TransportKind) {
+    let mut l = Learner::start();
+    let mut t = l.transport(kind, 3);
+    let sent = [rollout(l.dims, 3, 0), rollout(l.dims, 3, 1)];
+    for r in &sent {
+        assert_eq!(t.ship(r), Ok(Flow::Continue));
+    }
+    let s = l.wait_for("two stored", |s| s.episodes_kept == 2);
+    assert_eq!((actor_status(&s, 3).kept, actor_status(&s, 3).transport), (2, kind));
+    let owner = l.owner();
+    let d_a = owner.agent_buffer();
+    assert_eq!(d_a.len(), 2 * T);
+    let (o, a) = l.dims;
+    for (k, r) in sent.iter().enumerate() {
+        for step in 0..T {
+            let (obs, act, rew, next_obs, done) = d_a.transition(k * T + step).expect("stored");
+            assert_eq!(obs, &r.obs[step * o..(step + 1) * o]);
+            assert_eq!(act, &r.act[step * a..(step + 1) * a]);
+            assert_eq!(rew, r.rew[step]);
+            assert_eq!(next_obs, &r.next_obs[step * o..(step + 1) * o]);
+            assert!(!done, "time_limit = bootstrap stores no terminal step");
+        }
+    }
+    let ids: Vec<_> = owner.ingested().map(|i| (i.actor, i.episode, i.episode_seed, i.policy_version, i.dtw, i.episode_return, i.steps)).collect();
+    let want: Vec<_> = sent.iter().map(|r| (r.actor, r.episode, r.episode_seed, r.policy_version, r.dtw, r.episode_return, r.steps)).collect();
+    assert_eq!(ids, want);
+    l.serve(owner);
+    l.end();
+}
+
+fn a_resent_rollout_is_stored_once(kind: TransportKind) {
+    let mut l = Learner::start();
+    let mut t = l.transport(kind, 1);
+    let r = rollout(l.dims, 1, 0);
+    for _ in 0..3 {
+        assert_eq!(t.ship(&r), Ok(Flow::Continue), "a resend is accepted");
+    }
+    assert_eq!(t.ship(&rollout(l.dims, 1, 1)), Ok(Flow::Continue));
+    // One actor's messages arrive in order: once two are stored, the resends were answered.
+    let s = l.wait_for("two stored", |s| s.episodes_kept >= 2);
+    assert_eq!(s.rejected, 0);
+    let owner = l.owner();
+    let episodes: Vec<u64> = owner.ingested().map(|i| i.episode).collect();
+    assert_eq!((episodes, owner.agent_buffer().len()), (vec![0, 1], 2 * T), "the resends stored nothing");
+    l.serve(owner);
+    l.end();
+}
+
+fn broken_rollouts_are_counted_and_store_nothing(kind: TransportKind) {
+    let l = Learner::start();
+    let mut t = l.transport(kind, 2);
+    let good = rollout(l.dims, 2, 0);
+    let mut broken = Vec::new();
+    let mut r = good.clone();
+    r.obs.pop();
+    broken.push(("an observation short", r));
+    let mut r = good.clone();
+    r.rew[3] = f32::NAN;
+    broken.push(("a NaN reward", r));
+    let mut r = good.clone();
+    r.next_obs[0] = f32::INFINITY;
+    broken.push(("an infinite observation", r));
+    let mut r = good.clone();
+    r.act[1] = 1.5;
+    broken.push(("an action outside [-1, 1]", r));
+    let mut r = good.clone();
+    r.episode_return = f64::NAN;
+    broken.push(("a NaN return", r));
+    let mut r = good.clone();
+    r.dtw = Some(-1.0);
+    broken.push(("a negative DTW distance", r));
+    let mut r = good.clone();
+    r.policy_version = 1_000_000;
+    broken.push(("a policy version from the future", r));
+    let n = broken.len() as u64;
+    for (what, r) in &broken {
+        let result = t.ship(r);
+        // gRPC answers each message; shared memory has no answer to give.
+        match kind {
+            TransportKind::Grpc => assert!(result.is_err(), "{what}: accepted"),
+            TransportKind::Shm => assert_eq!(result, Ok(Flow::Continue), "{what}"),
+        }
+    }
+    let s = l.wait_for("every broken rollout counted", |s| s.rejected == n);
+    assert_eq!(actor_status(&s, 2).rejected, n, "counted against the actor");
+    assert_eq!((s.episodes_kept, s.agent_buffer), (0, 0), "D_A untouched");
+    // The transport still works, and the good one is stored.
+    assert_eq!(t.ship(&good), Ok(Flow::Continue));
+    l.wait_for("the good rollout stored", |s| s.episodes_kept == 1 && s.agent_buffer == T as u64);
+    l.end();
+}
+
+fn a_spoofed_actor_id_is_refused(kind: TransportKind) {
+    let l = Learner::start();
+    let mut t = l.transport(kind, 4);
+    // Registered as actor 4, shipping as actor 9 (never registered).
+    let result = t.ship(&rollout(l.dims, 9, 0));
+    if kind == TransportKind::Grpc {
+        assert!(result.is_err(), "accepted");
+    }
+    let s = l.wait_for("the spoofed rollout counted", |s| s.rejected == 1);
+    assert_eq!((s.episodes_kept, s.agent_buffer), (0, 0));
+    assert!(s.actors.iter().all(|a| a.id != 9), "no record made for the spoofed id");
+    l.end();
+}
+
+fn discard_reports_count_once_and_goodbyes_are_heard(kind: TransportKind) {
+    let l = Learner::start();
+    let mut t = l.transport(kind, 5);
+    let report = Discarded { actor: 5, count: 3, through: 5, last: false };
+    for _ in 0..2 {
+        assert_eq!(t.report(&report), Ok(Flow::Continue));
+    }
+    assert_eq!(t.report(&Discarded { actor: 5, count: 2, through: 9, last: false }), Ok(Flow::Continue));
+    l.wait_for("the reports counted", |s| s.episodes_discarded == 5);
+    // Discards reported with a rollout count too.
+    let mut r = rollout(l.dims, 5, 10);
+    r.discarded_since_last = 4;
+    assert_eq!(t.ship(&r), Ok(Flow::Continue));
+    let s = l.wait_for("the rollout's discards counted", |s| s.episodes_kept == 1);
+    assert_eq!((s.episodes_discarded, actor_status(&s, 5).discarded), (9, 9), "the resent report counted once");
+    assert!(!actor_status(&s, 5).stopped);
+    assert_eq!(t.report(&Discarded { actor: 5, count: 1, through: 11, last: true }), Ok(Flow::Continue));
+    let s = l.wait_for("the goodbye heard", |s| actor_status(s, 5).stopped);
+    assert_eq!(s.episodes_discarded, 10);
+    l.end();
+}
+
+fn weights_arrive_as_published(kind: TransportKind) {
+    let l = Learner::start();
+    let mut t = l.transport(kind, 6);
+    let poll = |t: &mut Box<dyn Transport>, version: u64| {
+        let start = Instant::now();
+        loop {
+            if let Some(w) = t.poll_weights()
+                && w.version == version
+            {
+                return w;
+            }
+            assert!(start.elapsed() < Duration::from_secs(20), "weights v{version} did not arrive");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    };
+    let w = poll(&mut t, 0);
+    assert_eq!((w.policy.layers.clone(), w.policy.gaussian, w.done), (l.policy.layers.clone(), false, false));
+    let mut next = l.policy.clone();
+    for v in &mut next.layers[0].weight {
+        *v += 0.125;
+    }
+    l.service.send_weights(&next, 1, 17, true);
+    let w = poll(&mut t, 1);
+    assert_eq!((w.policy.layers, w.updates, w.done), (next.layers, 17, true));
+    l.end();
+}
+
+fn after_the_end_a_rollout_is_refused_as_late(kind: TransportKind) {
+    let mut l = Learner::start();
+    let mut t = l.transport(kind, 7);
+    assert_eq!(t.ship(&rollout(l.dims, 7, 0)), Ok(Flow::Continue));
+    l.wait_for("the first stored", |s| s.episodes_kept == 1);
+    let mut owner = l.owner();
+    owner.finish(Phase::Done);
+    l.serve(owner);
+    let flow = t.ship(&rollout(l.dims, 7, 1));
+    if kind == TransportKind::Grpc {
+        assert_eq!(flow, Ok(Flow::Done), "the ack says the run is over");
+    }
+    let s = l.wait_for("the late rollout counted", |s| actor_status(s, 7).late == 1);
+    assert_eq!((s.episodes_kept, s.agent_buffer, s.phase.as_str()), (1, T as u64, "done"));
+    l.end();
+}
