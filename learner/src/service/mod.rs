@@ -237,8 +237,8 @@ impl Service {
     /// Binds `service.listen` and starts serving status; actors that register are told to
     /// retry until [`Service::open`]. The owner hears a requested `shutdown` (as [`Work::Stop`]).
     pub fn start(cfg: &Config, obs_dim: usize, act_dim: usize, start: Instant, shutdown: &Shutdown) -> Result<(Service, Owner), TrainError> {
-        let listen_error = |e: String| TrainError::Listen(cfg.service.listen.clone(), e);
-        let addr: SocketAddr = cfg.service.listen.parse().map_err(|_| listen_error("not an address".into()))?;
+        let addr = cfg.service.listen;
+        let listen_error = |e: String| TrainError::Listen(addr.to_string(), e);
         let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().map_err(|e| listen_error(e.to_string()))?;
         let listener = runtime.block_on(tokio::net::TcpListener::bind(addr)).map_err(|e| listen_error(e.to_string()))?;
         let bound = listener.local_addr().map_err(|e| listen_error(e.to_string()))?;

@@ -2,11 +2,15 @@
 //! `deploy/configs/*.toml`), `--set key=value` overrides on dotted paths, and one validation
 //! pass that names the offending field. Past [`Config::load`] the rest of the program trusts it.
 
+use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 
 use awet_common::dtw::ThresholdVariant;
 use awet_common::tasks::TaskName;
 use serde::{Deserialize, Serialize};
+
+mod forms;
+use forms::{dtw_band, learner_mode, listen};
 
 /// The base algorithm AWET wraps.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -182,7 +186,9 @@ pub struct AwetConfig {
     pub advantage: Advantage,
     pub early_termination: bool,
     pub s_th: ThresholdVariant,
-    pub dtw_band: i64,
+    /// The Sakoe–Chiba radius of the DTW in steps (`None`: unconstrained; `-1` in the file).
+    #[serde(with = "dtw_band")]
+    pub dtw_band: Option<usize>,
 }
 
 /// The RLfD baselines of the paper's Table I that are loss changes of the same bases (used with
@@ -223,10 +229,12 @@ pub struct EvalConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ActorsConfig {
-    pub local: usize,
+    /// `1` in the file: the environment in process; `0`: serve actor processes.
+    #[serde(with = "learner_mode")]
+    pub local: LearnerMode,
 }
 
-/// How the learner runs.
+/// How the learner runs (`actors.local`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum LearnerMode {
     /// `actors.local = 1`: the single-process trainer, the environment in process.
@@ -240,7 +248,8 @@ pub enum LearnerMode {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ServiceConfig {
-    pub listen: String,
+    #[serde(with = "listen")]
+    pub listen: SocketAddr,
     pub weights_every: usize,
     pub max_ahead_steps: usize,
     pub lockstep: bool,
@@ -275,14 +284,14 @@ impl Config {
         Ok(config)
     }
 
-    /// How the learner runs, as `actors.local` says (validated to 0 or 1).
+    /// How the learner runs, as `actors.local` says.
     pub fn mode(&self) -> LearnerMode {
-        if self.actors.local == 1 { LearnerMode::InProcess } else { LearnerMode::Service }
+        self.actors.local
     }
 
-    /// The Sakoe–Chiba radius of the DTW, if any (`dtw_band < 0` means none).
+    /// The Sakoe–Chiba radius of the DTW, if any.
     pub fn dtw_band(&self) -> Option<usize> {
-        usize::try_from(self.awet.dtw_band).ok()
+        self.awet.dtw_band
     }
 
     /// Checks every range; the message names the field.
@@ -326,9 +335,7 @@ impl Config {
         check(r.awac_lambda > 0.0 && r.awac_lambda.is_finite(), "rlfd.awac_lambda", "positive", r.awac_lambda)?;
         check(self.eval.every > 0, "eval.every", "positive", self.eval.every)?;
         check(self.eval.episodes > 0, "eval.episodes", "positive", self.eval.episodes)?;
-        check(self.actors.local <= 1, "actors.local", "1 (environment in process) or 0 (serve actor processes)", self.actors.local)?;
         let sv = &self.service;
-        check(sv.listen.parse::<std::net::SocketAddr>().is_ok(), "service.listen", "an address like 127.0.0.1:50051", &sv.listen)?;
         check(sv.weights_every >= 1, "service.weights_every", ">= 1", sv.weights_every)?;
         check(sv.max_ahead_steps >= on.episode_steps, "service.max_ahead_steps", "at least online.episode_steps", sv.max_ahead_steps)?;
         check(sv.shm_max_actors >= 1, "service.shm_max_actors", ">= 1", sv.shm_max_actors)?;
@@ -365,74 +372,4 @@ fn apply_override(table: &mut toml::Table, spec: &str) -> Result<(), String> {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use std::io::Write;
-
-    fn root() -> PathBuf {
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-    }
-
-    /// Every example config in deploy/configs parses and validates.
-    #[test]
-    fn example_configs_parse() {
-        for task in ["pendulum", "reacher", "pusher", "fetch_reach"] {
-            let path = root().join(format!("deploy/configs/{task}.toml"));
-            let cfg = Config::load(&path, &[]).unwrap_or_else(|e| panic!("{e}"));
-            assert_eq!(cfg.task.as_str(), task);
-        }
-    }
-
-    fn load_with(overrides: &[&str]) -> Result<Config, String> {
-        let path = root().join("deploy/configs/reacher.toml");
-        let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
-        Config::load(&path, &o).map_err(|e| e.to_string())
-    }
-
-    /// Overrides reach nested fields; an unknown key or a bad range is refused by name.
-    #[test]
-    fn overrides_and_validation() {
-        let c = load_with(&["online.episodes=300", "seed=2", "preset=reference"]).expect("valid");
-        assert_eq!((c.online.episodes, c.seed, c.preset), (300, 2, Preset::Reference));
-        let e = load_with(&["online.episode=3"]).err().unwrap_or_default();
-        assert!(e.ends_with("override 'online.episode': no field 'online.episode'"), "{e}");
-        let e = load_with(&["awet.c_e=1.5"]).err().unwrap_or_default();
-        assert!(e.ends_with("awet.c_e must be in [0, 1], got 1.5"), "{e}");
-        let e = load_with(&["online.policy_delay=0"]).err().unwrap_or_default();
-        assert!(e.ends_with("online.policy_delay must be >= 1, got 0"), "{e}");
-        let e = load_with(&["online.batch_size=300000"]).err().unwrap_or_default();
-        assert!(e.ends_with("online.batch_size must be between 1 and online.buffer_size, got 300000"), "{e}");
-        let e = load_with(&["task=cartpole"]).err().unwrap_or_default();
-        assert!(e.contains("unknown variant `cartpole`"), "{e}");
-        let e = load_with(&["service.listen=localhost"]).err().unwrap_or_default();
-        assert!(e.ends_with("service.listen must be an address like 127.0.0.1:50051, got localhost"), "{e}");
-        let e = load_with(&["service.max_ahead_steps=10"]).err().unwrap_or_default();
-        assert!(e.ends_with("service.max_ahead_steps must be at least online.episode_steps, got 10"), "{e}");
-        let e = load_with(&["actors.local=2"]).err().unwrap_or_default();
-        assert!(e.contains("actors.local must be 1"), "{e}");
-        let e = load_with(&["rlfd.method=\"awac\""]).err().unwrap_or_default();
-        assert!(e.ends_with("rlfd.method = \"awac\" is a baseline of its own: set awet.enabled = false to run it"), "{e}");
-        let e = load_with(&["awet.enabled=false", "rlfd.method=\"awac\"", "rlfd.awac_lambda=0"]).err().unwrap_or_default();
-        assert!(e.ends_with("rlfd.awac_lambda must be positive, got 0"), "{e}");
-        let e = load_with(&["network.obs_norm=\"zscore\""]).err().unwrap_or_default();
-        assert!(e.contains("unknown variant `zscore`") && e.contains("network.obs_norm"), "{e}");
-        let e = load_with(&["online.time_limit=\"truncate\""]).err().unwrap_or_default();
-        assert!(e.contains("unknown variant `truncate`") && e.contains("online.time_limit"), "{e}");
-        let e = load_with(&["online.sac_alpha=-1"]).err().unwrap_or_default();
-        assert!(e.ends_with("online.sac_alpha must be positive, got -1"), "{e}");
-        let c = load_with(&["online.q_e_tail=\"hold\""]).expect("valid");
-        assert_eq!(c.online.q_e_tail, QeTail::Hold);
-        let e = load_with(&["online.q_e_tail=\"hold\"", "online.gamma=1.0"]).err().unwrap_or_default();
-        assert!(e.ends_with("online.gamma must be under 1 with online.q_e_tail = \"hold\", got 1"), "{e}");
-    }
-
-    /// An unknown field in the file is an error that names it.
-    #[test]
-    fn unknown_fields_are_refused() {
-        let text = std::fs::read_to_string(root().join("deploy/configs/reacher.toml")).unwrap_or_default();
-        let mut f = tempfile::NamedTempFile::new().expect("temp");
-        write!(f, "{}", text.replace("[eval]", "[eval]\nevery_n = 3")).expect("write");
-        let e = Config::load(f.path(), &[]).err().map(|e| e.to_string()).unwrap_or_default();
-        assert!(e.contains("unknown field `every_n`"), "{e}");
-    }
-}
+mod tests;
