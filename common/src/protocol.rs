@@ -323,6 +323,8 @@ pub struct Status {
     pub agent_buffer: u64,
     pub expert_buffer: u64,
     pub rejected: u64,
+    /// Rollouts dropped unstored because their sender went away while they waited.
+    pub abandoned: u64,
     pub wall_seconds: f64,
     pub actors: Vec<ActorStatus>,
 }

@@ -213,6 +213,7 @@ impl From<&Status> for v1::StatusReply {
             agent_buffer: s.agent_buffer,
             expert_buffer: s.expert_buffer,
             rejected: s.rejected,
+            abandoned: s.abandoned,
             episode_budget: s.episode_budget,
             wall_seconds: s.wall_seconds,
             max_lag: s.max_lag,
@@ -261,6 +262,7 @@ impl TryFrom<v1::StatusReply> for Status {
             agent_buffer: s.agent_buffer,
             expert_buffer: s.expert_buffer,
             rejected: s.rejected,
+            abandoned: s.abandoned,
             wall_seconds: s.wall_seconds,
             actors,
         })

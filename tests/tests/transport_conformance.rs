@@ -323,3 +323,52 @@ fn after_the_end_a_rollout_is_refused_as_late(kind: TransportKind) {
     assert_eq!((s.episodes_kept, s.agent_buffer, s.phase.as_str()), (1, T as u64, "done"));
     l.end();
 }
+
+/// gRPC alone: calls abandoned while their rollouts wait (the owner busy, as under
+/// backpressure) leave nothing behind: no thread per call, and none of their rollouts is stored
+/// once the owner serves again (the queued one is dropped and counted as abandoned, the waiting
+/// ones leave the queue). A real actor's rollout is then stored as usual.
+#[test]
+fn abandoned_grpc_calls_leave_nothing_behind() {
+    use awet_common::protocol::ActorMessage;
+    use awet_proto::v1 as pb;
+    use awet_proto::v1::learner_client::LearnerClient;
+
+    let threads = || std::fs::read_dir("/proc/self/task").map(|d| d.count()).unwrap_or(0);
+    let mut l = Learner::start();
+    let mut actor = l.transport(TransportKind::Grpc, 8);
+    let before = threads();
+    let owner = l.owner();
+    let (url, dims) = (l.url.clone(), l.dims);
+    l.rt.block_on(async {
+        let mut calls = Vec::new();
+        for k in 0..200u64 {
+            let (url, msg) = (url.clone(), pb::ActorMessage::from(&ActorMessage::Rollout(rollout(dims, 8, 100 + k))));
+            calls.push(tokio::spawn(async move {
+                let mut client = LearnerClient::connect(url).await.expect("connect");
+                let requests = tokio_stream::iter(vec![msg]);
+                let mut acks = client.submit_rollouts(requests).await.expect("call").into_inner();
+                acks.message().await
+            }));
+        }
+        // Time for the calls to reach the learner and wait there (a call that had not would
+        // only make the test weaker, never wrong).
+        tokio::time::sleep(Duration::from_secs(2)).await;
+        assert!(calls.iter().all(|c| !c.is_finished()), "a call was answered while the owner was busy");
+        for c in &calls {
+            c.abort();
+        }
+        // Time for the learner to hear the cancellations (a rollout whose cancellation arrives
+        // after the owner took it is stored, which is still exactly once: the actor's resend
+        // would be a duplicate; here the owner stays busy until they are heard).
+        tokio::time::sleep(Duration::from_secs(1)).await;
+    });
+    l.serve(owner);
+    let s = l.wait_for("the queued rollout dropped", |s| s.abandoned >= 1);
+    assert_eq!((s.episodes_kept, s.agent_buffer), (0, 0), "an abandoned rollout was stored");
+    assert!(threads() <= before + 8, "threads grew from {before} to {}", threads());
+    assert_eq!(actor.ship(&rollout(dims, 8, 0)), Ok(Flow::Continue));
+    let s = l.wait_for("the real rollout stored", |s| s.episodes_kept == 1);
+    assert_eq!(actor_status(&s, 8).kept, 1);
+    l.end();
+}

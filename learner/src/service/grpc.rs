@@ -88,7 +88,12 @@ impl Learner for LearnerService {
                             ActorMessage::Rollout(r) => r.episode,
                             ActorMessage::Discarded(_) => 0,
                         };
-                        (episode, inbox.submit(m).await)
+                        // A client that goes away while its rollout waits (backpressure)
+                        // takes it out of the queue: nothing is held for a caller who left.
+                        tokio::select! {
+                            r = inbox.submit(m) => (episode, r),
+                            () = tx.closed() => break,
+                        }
                     }
                     Err(e) => (from.map_or(0, |f| f.1), Err(inbox.reject(from, e))),
                 };

@@ -88,6 +88,14 @@ impl Owner {
             answered = true;
         }
         loop {
+            if let Some((_, reply)) = &self.held
+                && reply.is_closed()
+            {
+                // Its sender went away while it waited: dropped, not stored.
+                self.held = None;
+                self.st.abandoned += 1;
+                answered = true;
+            }
             if let Some((r, _)) = &self.held {
                 match self.st.admit(r) {
                     Admission::Held => break,
@@ -126,6 +134,12 @@ impl Owner {
 
     /// A rollout taken from the queue: answered now, or held.
     fn take(&mut self, (r, reply): Envelope) {
+        if reply.is_closed() {
+            // Its sender went away while it was queued: dropped, not stored.
+            self.st.abandoned += 1;
+            self.publish();
+            return;
+        }
         self.st.arrived(&r);
         match self.st.admit(&r) {
             Admission::Held => self.held = Some((r, reply)),
