@@ -98,8 +98,10 @@ impl Inbox {
         rx.await.unwrap_or(Err(IngestError::Done))
     }
 
-    /// [`Inbox::submit`] for a thread outside the async runtime (the shared-memory edge).
-    pub fn submit_blocking(&self, m: ActorMessage) -> Result<(), IngestError> {
+    /// [`Inbox::submit`] for a thread outside the async runtime (the shared-memory edge),
+    /// without waiting for the answer: it comes on the returned channel. The send itself waits
+    /// while the rollout queue is full (the backpressure).
+    pub fn send_blocking(&self, m: ActorMessage) -> Result<oneshot::Receiver<Result<(), IngestError>>, IngestError> {
         let (tx, rx) = oneshot::channel();
         match m {
             ActorMessage::Rollout(r) => {
@@ -108,7 +110,7 @@ impl Inbox {
             }
             ActorMessage::Discarded(d) => self.control.send(Control::Discarded(d, tx)).map_err(|_| IngestError::Done)?,
         }
-        rx.blocking_recv().unwrap_or(Err(IngestError::Done))
+        Ok(rx)
     }
 
     fn check(&self, r: &Rollout) -> Result<(), IngestError> {

@@ -3,6 +3,7 @@
 //! iceoryx2 ports stay on the thread that made them. While ingest holds a rollout back
 //! (backpressure), this thread stops reading, the queue fills, and the actors' publishers block.
 
+use std::collections::VecDeque;
 use std::sync::mpsc::Sender;
 use std::sync::Arc;
 use std::time::Duration;
@@ -12,6 +13,7 @@ use awet_proto::shm;
 use crossbeam_channel::SendTimeoutError;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
+use tokio::sync::oneshot::error::TryRecvError;
 use tracing::warn;
 
 use super::inbox::Inbox;
@@ -47,20 +49,28 @@ pub fn serve(
             return;
         }
     };
-    // Rollouts go through the same blocking ingest as gRPC's, on a helper thread, so this one
-    // keeps publishing weights while the actors are held back. The hand-over holds one message:
-    // while it is taken, this thread stops reading, the queue fills and the publishers block.
+    // Messages go into the same inbox as gRPC's, from a helper thread, so this one keeps
+    // publishing weights while the actors are held back. The hand-over holds one message: while
+    // the inbox's queue is full, the helper waits, this thread stops reading, the iceoryx2
+    // queue fills and the publishers block. Shared memory has no acknowledgement, so the helper
+    // does not wait for the owner's answers (which would serialize the two threads); it logs
+    // the refusals as they come.
     let (to_ingest, from_reader) = crossbeam_channel::bounded::<Message>(0);
     std::thread::scope(|scope| {
         scope.spawn(move || {
+            let mut answers = VecDeque::new();
             for m in from_reader {
-                let result = match m {
-                    Ok(m) => inbox.submit_blocking(m),
-                    Err((actor, episode, e)) => Err(inbox.reject(Some((actor, episode)), e)),
-                };
-                match result {
-                    Ok(()) | Err(IngestError::Done) => {}
-                    Err(e) => warn!("shared memory: rejected: {e}"),
+                match m.map_err(|(actor, episode, e)| inbox.reject(Some((actor, episode)), e)).and_then(|m| inbox.send_blocking(m)) {
+                    Ok(answer) => answers.push_back(answer),
+                    Err(e) => refused(&e),
+                }
+                while let Some(answer) = answers.front_mut() {
+                    match answer.try_recv() {
+                        Ok(Err(e)) => refused(&e),
+                        Ok(Ok(())) | Err(TryRecvError::Closed) => {}
+                        Err(TryRecvError::Empty) => break,
+                    }
+                    answers.pop_front();
                 }
             }
         });
@@ -115,6 +125,12 @@ pub fn serve(
             }
         }
     });
+}
+
+fn refused(e: &IngestError) {
+    if *e != IngestError::Done {
+        warn!("shared memory: rejected: {e}");
+    }
 }
 
 /// What the reader hands to the ingest thread, in arrival order: a message, or why a sample
