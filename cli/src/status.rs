@@ -39,6 +39,9 @@ pub fn status(a: StatusArgs) -> Result<(), Failure> {
     println!("A_A, mean Q         {:.3}, agent {:.3}, expert {:.3}", s.a_a, s.q_agent, s.q_expert);
     println!("buffers             D_A {}, D_E {}", s.agent_buffer, s.expert_buffer);
     println!("rejected rollouts   {} (and {} abandoned by their senders)", s.rejected, s.abandoned);
+    if s.withheld_policies > 0 {
+        println!("withheld policies   {} (a non-finite weight: not broadcast)", s.withheld_policies);
+    }
     println!("wall time           {:.0} s", s.wall_seconds);
     println!("{:>5} {:>9} {:>8} {:>10} {:>9} {:>5} {:>10}", "actor", "transport", "kept", "discarded", "rejected", "lag", "last seen");
     for r in &s.actors {

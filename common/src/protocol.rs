@@ -194,7 +194,8 @@ impl Rollout {
     }
 
     /// Checks it against the run: T steps of the task's sizes, finite values, actions in
-    /// [−1, 1], a finite return and DTW distance.
+    /// [−1, 1], rewards <= 0 (every task's are), a return that is their sum, a finite DTW
+    /// distance >= 0.
     pub fn check(&self, shape: Shape) -> Result<(), WireError> {
         let Shape { steps: t, obs_dim: o, act_dim: a } = shape;
         if self.steps != t || self.rew.len() != t {
@@ -214,8 +215,17 @@ impl Rollout {
         if self.act.iter().any(|x| x.abs() > 1.0) {
             return Err(WireError::invalid("actions", "an action is outside [-1, 1]"));
         }
+        if let Some(bad) = self.rew.iter().position(|&r| r > 0.0) {
+            return Err(WireError::invalid("rewards", format!("{} at step {bad}; every task's reward is <= 0", self.rew[bad])));
+        }
         if !self.episode_return.is_finite() {
             return Err(WireError::invalid("episode_return", "non-finite return"));
+        }
+        // The return is the sum of the f64 rewards; the f32 ones sent differ from them by at
+        // most 2^-24 relative each, all of one sign, so their sum is within 1e-7 relative.
+        let sum: f64 = self.rew.iter().map(|&r| f64::from(r)).sum();
+        if (self.episode_return - sum).abs() > 1e-6 * (1.0 + sum.abs()) {
+            return Err(WireError::invalid("episode_return", format!("{} is not the sum of the rewards ({sum})", self.episode_return)));
         }
         if self.dtw.is_some_and(|d| !(d.is_finite() && d >= 0.0)) {
             return Err(WireError::invalid("dtw", format!("{:?}; a DTW distance is finite and not negative", self.dtw)));
@@ -325,6 +335,8 @@ pub struct Status {
     pub rejected: u64,
     /// Rollouts dropped unstored because their sender went away while they waited.
     pub abandoned: u64,
+    /// Policy versions not broadcast because a weight was not finite.
+    pub withheld_policies: u64,
     pub wall_seconds: f64,
     pub actors: Vec<ActorStatus>,
 }
@@ -341,12 +353,12 @@ mod tests {
             episode_seed: 0,
             policy_version: 0,
             dtw: Some(1.0),
-            episode_return: -1.0,
+            episode_return: -2.0,
             discarded_since_last: 0,
             steps: t,
             obs: vec![0.0; t * o],
             act: vec![0.5; t * a],
-            rew: vec![0.0; t],
+            rew: vec![-0.5; t],
             next_obs: vec![0.0; t * o],
         }
     }
@@ -376,6 +388,12 @@ mod tests {
         let mut r = rollout();
         r.dtw = Some(-1.0);
         assert_eq!(field(r), "dtw");
+        let mut r = rollout();
+        r.rew[1] = 0.25;
+        assert_eq!(field(r), "rewards");
+        let mut r = rollout();
+        r.episode_return = -12345.0;
+        assert_eq!(field(r), "episode_return");
         let mut r = rollout();
         r.steps = 2;
         r.rew.truncate(2);

@@ -46,13 +46,15 @@ struct Row {
 
 fn episode(rng: &mut impl Rng, steps: usize, obs_dim: usize, act_dim: usize) -> Episode {
     let mut v = |n: usize, r: f64| (0..n).map(|_| rng.random_range(-r..r)).collect::<Vec<f64>>();
+    // Rewards are <= 0 in every task, and the return is their sum (the learner checks both).
+    let rew: Vec<f64> = v(steps, 1.0).into_iter().map(|r| -r.abs()).collect();
     Episode {
         steps,
         obs: v(steps * obs_dim, 2.0),
         act: v(steps * act_dim, 1.0),
-        rew: v(steps, 1.0),
+        episode_return: rew.iter().sum(),
+        rew,
         next_obs: v(steps * obs_dim, 2.0),
-        episode_return: -1.0,
         dtw: Some(0.5),
         kept: true,
         failed: false,

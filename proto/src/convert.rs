@@ -214,6 +214,7 @@ impl From<&Status> for v1::StatusReply {
             expert_buffer: s.expert_buffer,
             rejected: s.rejected,
             abandoned: s.abandoned,
+            withheld_policies: s.withheld_policies,
             episode_budget: s.episode_budget,
             wall_seconds: s.wall_seconds,
             max_lag: s.max_lag,
@@ -263,6 +264,7 @@ impl TryFrom<v1::StatusReply> for Status {
             expert_buffer: s.expert_buffer,
             rejected: s.rejected,
             abandoned: s.abandoned,
+            withheld_policies: s.withheld_policies,
             wall_seconds: s.wall_seconds,
             actors,
         })

@@ -254,7 +254,7 @@ fn bad_rollouts_are_rejected_and_the_run_goes_on() {
         policy_version: 0,
         kept: true,
         dtw: Some(1.0),
-        episode_return: -1.0,
+        episode_return: -0.1 * T as f64,
         observations: vec![0.1; T as usize * obs_dim],
         actions: vec![0.0; T as usize * act_dim],
         rewards: vec![-0.1; T as usize],

@@ -110,18 +110,19 @@ fn rollout(dims: (usize, usize), actor: u32, episode: u64) -> Rollout {
     let (o, a) = dims;
     let v = |n: usize, base: f32| (0..n).map(|i| base + i as f32 / 64.0).collect::<Vec<f32>>();
     let act = (0..T * a).map(|i| (i as f32 / 64.0).min(1.0) - 0.5).collect();
+    let rew = v(T, -1.0 - episode as f32);
     Rollout {
         actor,
         episode,
         episode_seed: 1000 + episode,
         policy_version: 0,
         dtw: Some(0.25 + episode as f64),
-        episode_return: -2.5 - episode as f64,
+        episode_return: rew.iter().map(|&r| f64::from(r)).sum(),
         discarded_since_last: 0,
         steps: T,
         obs: v(T * o, episode as f32),
         act,
-        rew: v(T, -1.0 - episode as f32),
+        rew,
         next_obs: v(T * o, 0.5 + episode as f32),
     }
 }
@@ -224,6 +225,12 @@ fn broken_rollouts_are_counted_and_store_nothing(kind: TransportKind) {
     r.dtw = Some(-1.0);
     broken.push(("a negative DTW distance", r));
     let mut r = good.clone();
+    r.rew[2] = 0.5;
+    broken.push(("a positive reward", r));
+    let mut r = good.clone();
+    r.episode_return = -12345.0;
+    broken.push(("a return that is not the sum of the rewards", r));
+    let mut r = good.clone();
     r.policy_version = 1_000_000;
     broken.push(("a policy version from the future", r));
     let n = broken.len() as u64;
@@ -283,27 +290,38 @@ fn discard_reports_count_once_and_goodbyes_are_heard(kind: TransportKind) {
 fn weights_arrive_as_published(kind: TransportKind) {
     let l = Learner::start();
     let mut t = l.transport(kind, 6);
+    // Polls until `version` arrives; every version seen on the way is returned too.
     let poll = |t: &mut Box<dyn Transport>, version: u64| {
-        let start = Instant::now();
+        let (start, mut seen) = (Instant::now(), Vec::new());
         loop {
-            if let Some(w) = t.poll_weights()
-                && w.version == version
-            {
-                return w;
+            if let Some(w) = t.poll_weights() {
+                seen.push(w.version);
+                if w.version == version {
+                    return (w, seen);
+                }
             }
-            assert!(start.elapsed() < Duration::from_secs(20), "weights v{version} did not arrive");
+            assert!(start.elapsed() < Duration::from_secs(20), "weights v{version} did not arrive (saw {seen:?})");
             std::thread::sleep(Duration::from_millis(5));
         }
     };
-    let w = poll(&mut t, 0);
+    let (w, _) = poll(&mut t, 0);
     assert_eq!((w.policy.layers.clone(), w.policy.gaussian, w.done), (l.policy.layers.clone(), false, false));
     let mut next = l.policy.clone();
     for v in &mut next.layers[0].weight {
         *v += 0.125;
     }
-    l.service.send_weights(&next, 1, 17, true);
-    let w = poll(&mut t, 1);
-    assert_eq!((w.policy.layers, w.updates, w.done), (next.layers, 17, true));
+    let mut broken = next.clone();
+    broken.layers[1].bias[0] = f32::NAN;
+    // A policy with a non-finite weight is never broadcast.
+    l.service.send_weights(&broken, 1, 10, false);
+    l.service.send_weights(&next, 2, 17, false);
+    let (w, seen) = poll(&mut t, 2);
+    assert!(!seen.contains(&1), "the non-finite policy arrived: {seen:?}");
+    assert_eq!((w.policy.layers, w.updates, w.done), (next.layers.clone(), 17, false));
+    // The end of the run still reaches the actors, with the last good policy.
+    l.service.send_weights(&broken, 3, 20, true);
+    let (w, _) = poll(&mut t, 3);
+    assert_eq!((w.policy.layers, w.done), (next.layers, true));
     l.end();
 }
 

@@ -6,6 +6,7 @@ use std::sync::Arc;
 use awet_common::mlp::MlpPolicy;
 use awet_common::protocol::Weights;
 use tokio::sync::watch;
+use tracing::error;
 
 use super::owner::Owner;
 
@@ -27,16 +28,32 @@ impl Broadcast {
         (Broadcast { version: 0, since: 0, weights }, rx)
     }
 
-    pub(super) fn send(&self, policy: &MlpPolicy, version: u64, updates: u64, done: bool) {
-        self.weights.send_replace(Arc::new(Weights { version, updates, done, policy: policy.clone() }));
+    /// Sends `policy` as `version`, unless a weight is not finite: such a policy is never
+    /// broadcast (the actors keep the last good one; a final `done` message carries that one).
+    /// Returns whether `policy` went out.
+    pub(super) fn send(&self, policy: &MlpPolicy, version: u64, updates: u64, done: bool) -> bool {
+        let finite = policy.layers.iter().all(|l| l.weight.iter().chain(&l.bias).all(|v| v.is_finite()));
+        if finite {
+            self.weights.send_replace(Arc::new(Weights { version, updates, done, policy: policy.clone() }));
+        } else if done {
+            let last = self.weights.borrow().policy.clone();
+            self.weights.send_replace(Arc::new(Weights { version, updates, done, policy: last }));
+        }
+        finite
     }
 
-    /// Publishes the next version (recorded in the state first, so acks never run ahead of it).
+    /// Publishes the next version (recorded in the state first, so acks never run ahead of it);
+    /// a policy with a non-finite weight is withheld, counted and logged instead.
     pub(super) fn next(&mut self, owner: &mut Owner, policy: &MlpPolicy, updates: u64) {
-        self.version += 1;
         self.since = 0;
+        if !self.send(policy, self.version + 1, updates, false) {
+            owner.st.withheld += 1;
+            owner.publish();
+            error!("after {updates} updates the policy has a non-finite weight: not broadcast (the actors keep version {})", self.version);
+            return;
+        }
+        self.version += 1;
         owner.st.version = self.version;
         owner.publish();
-        self.send(policy, self.version, updates, false);
     }
 }

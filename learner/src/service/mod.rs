@@ -254,7 +254,9 @@ impl Service {
 
     /// Publishes the first policy (version 0) and opens registration with `assignment`.
     pub fn open(&mut self, owner: &mut Owner, policy: &MlpPolicy, assignment: Assignment) {
-        self.broadcast.send(policy, 0, 0, false);
+        if !self.broadcast.send(policy, 0, 0, false) {
+            tracing::error!("the offline stage left a policy with a non-finite weight: not broadcast, actors get no weights");
+        }
         owner.st.phase = Phase::Online;
         owner.st.assignment = Some(assignment);
         owner.publish();

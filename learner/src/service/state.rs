@@ -117,6 +117,8 @@ pub(super) struct State {
     pub(super) rejected: u64,
     /// Rollouts dropped from the queue because their sender went away while they waited.
     pub(super) abandoned: u64,
+    /// Policies not broadcast because a weight was not finite.
+    pub(super) withheld: u64,
     pub(super) max_lag: u64,
     pub(super) last_eval: Option<(f64, u64)>,
     pub(super) last: UpdateMetrics,
@@ -145,6 +147,7 @@ impl State {
             actors: BTreeMap::new(),
             rejected: 0,
             abandoned: 0,
+            withheld: 0,
             max_lag: 0,
             last_eval: None,
             last: UpdateMetrics::default(),
@@ -241,6 +244,7 @@ impl State {
             expert_buffer: self.expert_len as u64,
             rejected: self.rejected,
             abandoned: self.abandoned,
+            withheld_policies: self.withheld,
             episode_budget: self.cfg.online.episodes as u64,
             wall_seconds: self.start.elapsed().as_secs_f64(),
             max_lag: self.max_lag,
