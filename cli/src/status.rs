@@ -39,6 +39,9 @@ pub fn status(a: StatusArgs) -> Result<(), Failure> {
     println!("A_A, mean Q         {:.3}, agent {:.3}, expert {:.3}", s.a_a, s.q_agent, s.q_expert);
     println!("buffers             D_A {}, D_E {}", s.agent_buffer, s.expert_buffer);
     println!("rejected rollouts   {} (and {} abandoned by their senders)", s.rejected, s.abandoned);
+    if s.skipped_updates > 0 {
+        println!("skipped updates     {} (a non-finite loss: nothing changed)", s.skipped_updates);
+    }
     if s.withheld_policies > 0 {
         println!("withheld policies   {} (a non-finite weight: not broadcast)", s.withheld_policies);
     }

@@ -337,6 +337,8 @@ pub struct Status {
     pub abandoned: u64,
     /// Policy versions not broadcast because a weight was not finite.
     pub withheld_policies: u64,
+    /// Updates skipped (nothing changed) because a loss was not finite.
+    pub skipped_updates: u64,
     pub wall_seconds: f64,
     pub actors: Vec<ActorStatus>,
 }

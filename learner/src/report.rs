@@ -71,6 +71,7 @@ pub(crate) struct Summary {
     q_agent: f64,
     q_expert: f64,
     alpha: Option<f64>,
+    skipped: usize,
 }
 
 /// The means a [`Summary`] gives (`None` for an episode without updates).
@@ -85,10 +86,21 @@ pub(crate) struct Means {
     /// SAC's entropy temperature after the episode's last update.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub alpha: Option<f64>,
+    /// Updates skipped for a non-finite loss (left out of the means above).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub skipped_updates: usize,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 impl Summary {
     pub(crate) fn add(&mut self, m: &UpdateMetrics) {
+        if m.skipped {
+            self.skipped += 1;
+            return;
+        }
         self.n += 1;
         self.a_a += m.a_a;
         self.out_of_range += m.a_a_out_of_range as usize;
@@ -105,7 +117,7 @@ impl Summary {
 
     pub(crate) fn means(&self) -> Means {
         if self.n == 0 {
-            return Means::default();
+            return Means { skipped_updates: self.skipped, ..Means::default() };
         }
         let n = self.n as f64;
         Means {
@@ -116,6 +128,7 @@ impl Summary {
             q_agent: Some(self.q_agent / n),
             q_expert: Some(self.q_expert / n),
             alpha: self.alpha,
+            skipped_updates: self.skipped,
         }
     }
 }

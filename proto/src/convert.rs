@@ -215,6 +215,7 @@ impl From<&Status> for v1::StatusReply {
             rejected: s.rejected,
             abandoned: s.abandoned,
             withheld_policies: s.withheld_policies,
+            skipped_updates: s.skipped_updates,
             episode_budget: s.episode_budget,
             wall_seconds: s.wall_seconds,
             max_lag: s.max_lag,
@@ -265,6 +266,7 @@ impl TryFrom<v1::StatusReply> for Status {
             rejected: s.rejected,
             abandoned: s.abandoned,
             withheld_policies: s.withheld_policies,
+            skipped_updates: s.skipped_updates,
             wall_seconds: s.wall_seconds,
             actors,
         })

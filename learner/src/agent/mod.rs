@@ -60,6 +60,9 @@ pub struct UpdateMetrics {
     pub q_expert: f64,
     /// SAC's entropy temperature after this update.
     pub alpha: Option<f64>,
+    /// A loss was not finite: nothing was changed by this update.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub skipped: bool,
 }
 
 /// Batch sizes of one online update: agent and expert rows.

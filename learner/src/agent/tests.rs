@@ -222,3 +222,32 @@ fn scalar_adam_first_step() {
     assert!((opt.step(1e-3, 5.0) - 1e-3).abs() < 1e-9);
     assert!((ScalarAdam::default().step(1e-3, -0.2) + 1e-3).abs() < 1e-9);
 }
+
+/// A batch whose loss overflows (one value of 3.4e38, the size of the attack that once turned
+/// the policy into NaN; in the expert rows' Q_E, since eq. 11 clips the agent rows' TD loss)
+/// changes nothing: the update is skipped whole and says so, and the next
+/// finite batch trains as usual. For each base and preset.
+#[test]
+fn a_non_finite_loss_skips_the_update_whole() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/configs/reacher.toml");
+    for o in [&["algo=\"td3\""][..], &["algo=\"td3\"", "preset=\"reference\""], &["algo=\"sac\""], &["algo=\"ddpg\""]] {
+        let mut o: Vec<String> = o.iter().map(|s| s.to_string()).collect();
+        o.push("network.hidden=[16, 16]".to_owned());
+        let cfg = Config::load(&path, &o).unwrap_or_else(|e| panic!("{e}"));
+        let mut a = Agent::new(&cfg, 10, 2);
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let sizes = a.batch_sizes();
+        let (agent_rows, expert_rows) = (batch(&mut rng, sizes.agent), batch(&mut rng, sizes.expert));
+        // Past the policy delay, so the skipped update would have trained the actor too.
+        a.update(&agent_rows, &expert_rows);
+        let mut poisoned = expert_rows.clone();
+        poisoned.q_e[0] = 3.4e38;
+        let (actor, critic1, updates) = (a.policy(), a.critic1.mlp.export(), a.updates());
+        let m = a.update(&agent_rows, &poisoned);
+        assert!(m.skipped, "{o:?}: {m:?}");
+        assert_eq!((a.policy().layers, a.critic1.mlp.export(), a.updates()), (actor.layers.clone(), critic1.clone(), updates + 1), "{o:?}: the skipped update changed something");
+        let m = a.update(&agent_rows, &expert_rows);
+        assert!(!m.skipped && m.critic_loss.iter().all(|v| v.is_finite()), "{o:?}: {m:?}");
+        assert_ne!(a.critic1.mlp.export(), critic1, "{o:?}: the next update trained nothing");
+    }
+}

@@ -106,20 +106,30 @@ impl Agent {
             }
         };
         let lr = self.cfg.network.lr;
+        // A non-finite loss changes nothing: the update is skipped whole (counted, and the
+        // networks, their optimizers and targets stay as they were).
         m.critic_loss = match losses {
             CriticLosses::Each(l1, l2) if twin => {
                 let losses = [scalar(l1.clone()), scalar(l2.clone())];
-                let (critic1, opt1, critic2, opt2) = (&mut self.critic1, &mut self.critic1_opt, &mut self.critic2, &mut self.critic2_opt);
-                both(parallel, || critic_step(critic1, opt1, l1, lr), || critic_step(critic2, opt2, l2, lr));
+                if losses.iter().all(|v| v.is_finite()) {
+                    let (critic1, opt1, critic2, opt2) = (&mut self.critic1, &mut self.critic1_opt, &mut self.critic2, &mut self.critic2_opt);
+                    both(parallel, || critic_step(critic1, opt1, l1, lr), || critic_step(critic2, opt2, l2, lr));
+                }
                 losses
             }
             CriticLosses::Each(l, _) | CriticLosses::Joint(l) => {
                 let v = scalar(l.clone());
-                self.critics_step(l, lr);
+                if v.is_finite() {
+                    self.critics_step(l, lr);
+                }
                 [v, v]
             }
         };
         self.updates += 1;
+        if !m.critic_loss.iter().all(|v| v.is_finite()) {
+            m.skipped = true;
+            return m;
+        }
 
         let delay = if self.cfg.algo == Algo::Td3 { on.policy_delay as u64 } else { 1 };
         if self.updates % delay == 0 && !self.sac() && self.cfg.rlfd.method == Rlfd::None {
@@ -127,6 +137,10 @@ impl Agent {
             let (loss, g) = self.actor_step_shares(agent, expert);
             m.actor_loss = Some(loss);
             self.thaw(live);
+            if !loss.is_finite() {
+                m.skipped = true;
+                return m;
+            }
             self.actor = self.actor_opt.step(lr, self.actor.take(), g);
             self.soft_update_targets(on.tau);
         } else if self.updates % delay == 0 {
@@ -175,7 +189,13 @@ impl Agent {
                     None => loss,
                 }
             };
-            m.actor_loss = Some(scalar(loss.clone()));
+            let value = scalar(loss.clone());
+            m.actor_loss = Some(value);
+            if !value.is_finite() {
+                self.thaw(live);
+                m.skipped = true;
+                return m;
+            }
             let mut grads = loss.backward();
             self.thaw(live);
             let g = GradientsParams::from_module(&mut grads, &self.actor);

@@ -119,6 +119,8 @@ pub(super) struct State {
     pub(super) abandoned: u64,
     /// Policies not broadcast because a weight was not finite.
     pub(super) withheld: u64,
+    /// Updates skipped for a non-finite loss.
+    pub(super) skipped_updates: u64,
     pub(super) max_lag: u64,
     pub(super) last_eval: Option<(f64, u64)>,
     pub(super) last: UpdateMetrics,
@@ -148,6 +150,7 @@ impl State {
             rejected: 0,
             abandoned: 0,
             withheld: 0,
+            skipped_updates: 0,
             max_lag: 0,
             last_eval: None,
             last: UpdateMetrics::default(),
@@ -245,6 +248,7 @@ impl State {
             rejected: self.rejected,
             abandoned: self.abandoned,
             withheld_policies: self.withheld,
+            skipped_updates: self.skipped_updates,
             episode_budget: self.cfg.online.episodes as u64,
             wall_seconds: self.start.elapsed().as_secs_f64(),
             max_lag: self.max_lag,
@@ -280,6 +284,7 @@ impl State {
     /// when none is waiting in `line_episode`.
     pub(super) fn record_update(&mut self, updates: u64, m: UpdateMetrics, line_episode: &mut Option<IngestLine>) {
         self.updates = updates;
+        self.skipped_updates += m.skipped as u64;
         self.last = m;
         let now = Instant::now();
         self.rate.push_back((now, updates));
