@@ -185,6 +185,12 @@ fn machine() -> String {
 
 /// Runs one learner into `run_dir`; its log goes to `run_dir/learner.log`.
 fn execute(run: &Run, hash: &str, run_dir: &Path, update_threads: usize) -> anyhow::Result<Record> {
+    // Not in the ledger, so what its directory holds is an unfinished try of this same run
+    // (the plan was stopped): it starts over. The learner itself never overwrites a run.
+    if run_dir.exists() {
+        println!("restart {hash} {}: its directory held an unfinished try", run.name);
+        std::fs::remove_dir_all(run_dir).with_context(|| format!("clearing the unfinished run directory {}", run_dir.display()))?;
+    }
     std::fs::create_dir_all(run_dir).with_context(|| format!("run directory {}", run_dir.display()))?;
     let log = std::fs::File::create(run_dir.join("learner.log")).context("learner.log")?;
     let status = learner_cmd(run).arg("--run-dir").arg(run_dir).arg("--update-threads").arg(update_threads.to_string()).stdout(Stdio::null()).stderr(log).status().context("starting the learner")?;

@@ -9,6 +9,8 @@ use awet_common::demos;
 pub enum TrainError {
     #[error("run directory {}: {source}", path.display())]
     RunDir { path: PathBuf, source: std::io::Error },
+    #[error("run directory {} holds a run already ({file} is there): it is not overwritten; give another --run-dir, or remove it to start over (resuming a run is not built yet)", path.display())]
+    RunDirTaken { path: PathBuf, file: &'static str },
     #[error(transparent)]
     Demos(#[from] demos::DemoError),
     #[error("recording the missing demonstrations: {0}")]

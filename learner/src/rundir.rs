@@ -14,6 +14,9 @@ use crate::config::Config;
 use crate::error::TrainError;
 use crate::report::Report;
 
+/// The files a run writes into its directory; one of them there means the directory holds a run.
+pub const RUN_FILES: [&str; 6] = ["config.toml", "metrics.jsonl", "eval.jsonl", "policy.npz", "report.json", "status.json"];
+
 /// One line of `eval.jsonl`.
 #[derive(Debug, Serialize)]
 struct EvalLine<'a> {
@@ -36,9 +39,13 @@ pub struct RunDir {
 }
 
 impl RunDir {
-    /// Creates the directory, writes the config used and opens the two JSON-lines files.
+    /// Creates the directory, writes the config used and opens the two JSON-lines files. A
+    /// directory that already holds a run (any of [`RUN_FILES`]) is refused, never overwritten.
     pub fn create(cfg: &Config, path: &Path, start: Instant) -> Result<RunDir, TrainError> {
         let io = io_error(path);
+        if let Some(file) = RUN_FILES.iter().find(|f| path.join(f).exists()) {
+            return Err(TrainError::RunDirTaken { path: path.to_owned(), file });
+        }
         std::fs::create_dir_all(path).map_err(&io)?;
         std::fs::write(path.join("config.toml"), toml::to_string_pretty(cfg).unwrap_or_default()).map_err(&io)?;
         let metrics = BufWriter::new(File::create(path.join("metrics.jsonl")).map_err(&io)?);
@@ -104,4 +111,24 @@ impl RunDir {
 /// An I/O error in the run directory at `path`.
 pub fn io_error(path: &Path) -> impl Fn(std::io::Error) -> TrainError + '_ {
     move |source| TrainError::RunDir { path: path.to_owned(), source }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A directory that holds a run is refused and left as it was; an empty one is used.
+    #[test]
+    fn a_run_directory_that_holds_a_run_is_not_overwritten() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/configs/pendulum.toml");
+        let cfg = Config::load(&path, &[]).expect("config");
+        let dir = tempfile::tempdir().expect("tempdir");
+        let run = dir.path().join("run");
+        std::fs::create_dir_all(&run).expect("mkdir");
+        assert!(RunDir::create(&cfg, &run, Instant::now()).is_ok(), "an empty directory is used");
+        std::fs::write(run.join("metrics.jsonl"), "{\"episode\": 1}\n").expect("write");
+        let e = RunDir::create(&cfg, &run, Instant::now()).expect_err("a run is there").to_string();
+        assert!(e.contains("holds a run already") && e.contains("--run-dir") && e.contains(&run.display().to_string()), "{e}");
+        assert_eq!(std::fs::read_to_string(run.join("metrics.jsonl")).expect("read"), "{\"episode\": 1}\n", "the old run was touched");
+    }
 }

@@ -83,6 +83,10 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(_) | Err(TrainError::Stopped { .. }) => ExitCode::SUCCESS,
+        Err(e @ TrainError::RunDirTaken { .. }) => {
+            tracing::error!("{e}");
+            ExitCode::from(64)
+        }
         Err(e) => {
             tracing::error!("{e}");
             ExitCode::from(1)
