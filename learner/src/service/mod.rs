@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 
 use awet_common::eval::evaluate;
 use awet_common::mlp::MlpPolicy;
-use awet_common::protocol::{Assignment, Shape, ShmServices};
+use awet_common::protocol::{Assignment, Shape};
 use awet_common::shutdown::Shutdown;
 use awet_common::tasks::{AnyEnv, Env};
 use rand::SeedableRng;
@@ -182,7 +182,7 @@ pub fn assignment(cfg: &Config, obs_dim: usize, act_dim: usize, port: Option<u16
         seed_stride: MAX_ACTOR_ID as u64,
         policy_version: 0,
         lockstep: cfg.service.lockstep,
-        shm: port.filter(|_| cfg.service.shm).map(|p| ShmServices { rollouts: awet_proto::shm::rollout_service(p), weights: awet_proto::shm::weights_service(p) }),
+        shm: port.filter(|_| cfg.service.shm).map(shm::services),
         next_episode: 0,
     }
 }
@@ -298,7 +298,7 @@ fn spawn_shm(cfg: &Config, inbox: &Inbox, bound: SocketAddr) -> Result<(), Train
         .map_err(|e| TrainError::Listen(bound.to_string(), e.to_string()))?;
     match ready_rx.recv() {
         Ok(Ok(())) => Ok(()),
-        Ok(Err(e)) => Err(TrainError::Listen(format!("shared memory {}", awet_proto::shm::rollout_service(port)), e)),
+        Ok(Err(e)) => Err(TrainError::Listen(format!("shared memory {}", shm::services(port).rollouts), e)),
         Err(_) => Err(TrainError::Listen(bound.to_string(), "the shared-memory thread stopped".into())),
     }
 }

@@ -8,7 +8,7 @@ use std::sync::mpsc::Sender;
 use std::sync::Arc;
 use std::time::Duration;
 
-use awet_common::protocol::{ActorMessage, Weights, WireError};
+use awet_common::protocol::{ActorMessage, ShmServices, Weights, WireError};
 use awet_proto::shm;
 use crossbeam_channel::SendTimeoutError;
 use iceoryx2::port::update_connections::UpdateConnections;
@@ -18,6 +18,11 @@ use tracing::warn;
 
 use super::inbox::Inbox;
 use super::ingest::IngestError;
+
+/// The names of the shared-memory services of a learner whose gRPC server listens on `port`.
+pub(super) fn services(port: u16) -> ShmServices {
+    ShmServices { rollouts: shm::rollout_service(port), weights: shm::weights_service(port) }
+}
 
 /// Serves until the process ends. `ready` hears whether the services could be made.
 pub fn serve(
