@@ -44,7 +44,7 @@ impl ShmTransport {
             NodeBuilder::new().create::<ipc::Service>()
         }.map_err(|e| format!("iceoryx2 node: {e:?}"))?;
         let rollouts = shm::actor_rollouts(&node, &services.rollouts, len, patience)?;
-        let ready = shm::actor_ready(&node, &services.rollouts)?;
+        let ready = shm::actor_ready(&node, &services.ready)?;
         let weights = shm::actor_weights(&node, &services.weights)?;
         Ok(ShmTransport { _node: node, rollouts, ready, weights, shape, done: false, buffer: Vec::new(), patience })
     }

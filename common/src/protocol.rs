@@ -73,10 +73,13 @@ pub struct Registration {
     pub transport: TransportKind,
 }
 
-/// The names of the learner's shared-memory services.
+/// The names of the learner's shared-memory services for one actor.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ShmServices {
+    /// The actor's own rollout service.
     pub rollouts: String,
+    /// The event that wakes the learner's reader.
+    pub ready: String,
     pub weights: String,
 }
 

@@ -118,7 +118,7 @@ fn main() {
         let cfg = Config::load(&path, &overrides).unwrap_or_else(|e| panic!("{e}"));
         let (mut service, mut owner) = Service::start(&cfg, obs_dim, act_dim, Instant::now(), &awet_common::shutdown::Shutdown::new()).unwrap_or_else(|e| panic!("{e}"));
         let policy = Agent::new(&cfg, obs_dim, act_dim).policy();
-        service.open(&mut owner, &policy, assignment(&cfg, obs_dim, act_dim, Some(service.bound.port())));
+        service.open(&mut owner, &policy, assignment(&cfg, obs_dim, act_dim));
         // The owner of D_A serves on its own thread, as the trainer loop would between updates.
         let stop = Arc::new(AtomicBool::new(false));
         let serving = {

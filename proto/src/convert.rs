@@ -29,7 +29,7 @@ impl From<&Registration> for v1::RegisterRequest {
 impl From<&Assignment> for v1::RegisterReply {
     fn from(a: &Assignment) -> Self {
         let et = a.early_termination.as_ref();
-        let (shm_rollouts, shm_weights) = a.shm.as_ref().map_or((String::new(), String::new()), |s| (s.rollouts.clone(), s.weights.clone()));
+        let (shm_rollouts, shm_ready, shm_weights) = a.shm.as_ref().map_or_else(Default::default, |s| (s.rollouts.clone(), s.ready.clone(), s.weights.clone()));
         v1::RegisterReply {
             task: a.task.to_string(),
             episode_steps: a.shape.steps as u32,
@@ -47,6 +47,7 @@ impl From<&Assignment> for v1::RegisterReply {
             shm_rollouts,
             shm_weights,
             next_episode: a.next_episode,
+            shm_ready,
         }
     }
 }
@@ -56,10 +57,10 @@ impl TryFrom<v1::RegisterReply> for Assignment {
 
     fn try_from(r: v1::RegisterReply) -> Result<Self, WireError> {
         let task = r.task.parse().map_err(|e| WireError::invalid("task", format!("{e}")))?;
-        let shm = match (r.shm_rollouts.is_empty(), r.shm_weights.is_empty()) {
-            (true, true) => None,
-            (false, false) => Some(ShmServices { rollouts: r.shm_rollouts, weights: r.shm_weights }),
-            _ => return Err(WireError::invalid("shm_rollouts", "the shared-memory services come as a pair: both named or neither")),
+        let shm = match (r.shm_rollouts.is_empty(), r.shm_ready.is_empty(), r.shm_weights.is_empty()) {
+            (true, true, true) => None,
+            (false, false, false) => Some(ShmServices { rollouts: r.shm_rollouts, ready: r.shm_ready, weights: r.shm_weights }),
+            _ => return Err(WireError::invalid("shm_rollouts", "the shared-memory services come together: shm_rollouts, shm_ready and shm_weights all named or none")),
         };
         let early_termination = r.early_termination.then(|| EarlyTermination {
             s_th: r.s_th,
@@ -289,7 +290,7 @@ mod tests {
             seed_stride: 1 << 16,
             policy_version: 3,
             lockstep: false,
-            shm: Some(ShmServices { rollouts: "awet/1/rollouts".into(), weights: "awet/1/weights".into() }),
+            shm: Some(ShmServices { rollouts: "awet/1/rollouts/0".into(), ready: "awet/1/rollouts-ready".into(), weights: "awet/1/weights".into() }),
             next_episode: 12,
         }
     }

@@ -1,9 +1,10 @@
 //! The shared-memory (iceoryx2) wire layout, for actors on the learner's host.
 //!
 //! Two publish–subscribe services per learner, named after its listen port:
-//! - `awet/<port>/rollouts`: slices of `f32` with a [`RolloutHeader`]; each sample is one kept
-//!   episode, `obs | act | rew | next_obs` row-major (or no payload and only a discard count).
-//!   Actors publish, the learner subscribes. No safe overflow: a full learner queue blocks the
+//! - `awet/<port>/rollouts/<actor>`: one service per actor, slices of `f32` with a
+//!   [`RolloutHeader`]; each sample is one kept episode, `obs | act | rew | next_obs` row-major
+//!   (or no payload and only a discard count). The actor publishes, the learner subscribes and
+//!   reads the actors' services in turn. No safe overflow: a full learner queue blocks the
 //!   actor's publisher (backpressure), it never overwrites.
 //! - `awet/<port>/weights`: slices of `f32` with a [`WeightsHeader`], each layer's `W` then `b`.
 //!   The learner publishes with history 1, so an actor that joins late gets the newest at once;
@@ -24,14 +25,16 @@ pub const KIND_DISCARDED: u32 = 2;
 /// The actor's last sample (with its last discard count).
 pub const KIND_LAST: u32 = 3;
 
-/// The rollout service's name for a learner listening on `port`.
-pub fn rollout_service(port: u16) -> String {
-    format!("awet/{port}/rollouts")
+/// The rollout service of actor `actor` of a learner listening on `port`: one per actor, so
+/// the learner can read them in turn (a single service's subscriber always serves its first
+/// publisher's queue first, which starved the others under backpressure).
+pub fn rollout_service(port: u16, actor: u32) -> String {
+    format!("awet/{port}/rollouts/{actor}")
 }
 
-/// The name of the event that wakes the learner's reader, for a rollout service `rollouts`.
-pub fn ready_event(rollouts: &str) -> String {
-    format!("{rollouts}-ready")
+/// The event that wakes the learner's reader, shared by its actors.
+pub fn ready_event(port: u16) -> String {
+    format!("awet/{port}/rollouts-ready")
 }
 
 /// The weights service's name for a learner listening on `port`.
@@ -219,16 +222,16 @@ fn service_name(name: &str) -> Result<ServiceName, String> {
     ServiceName::new(name).map_err(|e| format!("service name {name}: {e:?}"))
 }
 
-/// The learner's end of the rollout service: created with room for `max_actors` publishers and
-/// a queue of `buffer` rollouts per actor (each publisher–subscriber connection has its own);
-/// no safe overflow, so a full queue blocks publishers.
-pub fn learner_rollouts(node: &Node<ipc::Service>, name: &str, max_actors: usize, buffer: usize) -> Result<RolloutSubscriber, String> {
+/// The learner's end of one actor's rollout service: room for 2 publishers (a restarted actor's
+/// new one beside the old one's remains) and a queue of `buffer` rollouts; no safe overflow, so
+/// a full queue blocks the publisher.
+pub fn learner_rollouts(node: &Node<ipc::Service>, name: &str, buffer: usize) -> Result<RolloutSubscriber, String> {
     let depth = buffer;
     let service = node
         .service_builder(&service_name(name)?)
         .publish_subscribe::<[f32]>()
         .user_header::<RolloutHeader>()
-        .max_publishers(max_actors)
+        .max_publishers(2)
         .max_subscribers(1)
         .history_size(0)
         .subscriber_max_buffer_size(depth)
@@ -239,12 +242,11 @@ pub fn learner_rollouts(node: &Node<ipc::Service>, name: &str, max_actors: usize
 }
 
 /// The learner's end of the rollout-ready event (see [`ready_event`]).
-pub fn learner_ready(node: &Node<ipc::Service>, rollouts: &str, max_actors: usize) -> Result<Listener<ipc::Service>, String> {
-    let name = ready_event(rollouts);
+pub fn learner_ready(node: &Node<ipc::Service>, name: &str, max_actors: usize) -> Result<Listener<ipc::Service>, String> {
     let service = node
-        .service_builder(&service_name(&name)?)
+        .service_builder(&service_name(name)?)
         .event()
-        .max_notifiers(max_actors)
+        .max_notifiers(2 * max_actors)
         .max_listeners(1)
         .open_or_create()
         .map_err(|e| format!("event service {name}: {e:?}"))?;
@@ -252,9 +254,8 @@ pub fn learner_ready(node: &Node<ipc::Service>, rollouts: &str, max_actors: usiz
 }
 
 /// An actor's end of the rollout-ready event.
-pub fn actor_ready(node: &Node<ipc::Service>, rollouts: &str) -> Result<Notifier<ipc::Service>, String> {
-    let name = ready_event(rollouts);
-    let service = node.service_builder(&service_name(&name)?).event().open().map_err(|e| format!("event service {name}: {e:?}"))?;
+pub fn actor_ready(node: &Node<ipc::Service>, name: &str) -> Result<Notifier<ipc::Service>, String> {
+    let service = node.service_builder(&service_name(name)?).event().open().map_err(|e| format!("event service {name}: {e:?}"))?;
     service.notifier_builder().create().map_err(|e| format!("event notifier {name}: {e:?}"))
 }
 

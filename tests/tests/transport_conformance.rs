@@ -48,7 +48,7 @@ impl Learner {
         let cfg = Config::load(&path, &overrides).unwrap_or_else(|e| panic!("{e}"));
         let (mut service, mut owner) = Service::start(&cfg, dims.0, dims.1, Instant::now(), &Shutdown::new()).unwrap_or_else(|e| panic!("{e}"));
         let policy = Agent::new(&cfg, dims.0, dims.1).policy();
-        service.open(&mut owner, &policy, assignment(&cfg, dims.0, dims.1, Some(service.bound.port())));
+        service.open(&mut owner, &policy, assignment(&cfg, dims.0, dims.1));
         let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().expect("runtime");
         let url = format!("http://{}", service.bound);
         let mut l = Learner { service, stop: Arc::new(AtomicBool::new(false)), serving: None, rt, url, policy, dims };

@@ -6,7 +6,7 @@ use std::net::SocketAddr;
 use std::pin::Pin;
 use std::time::Duration;
 
-use awet_common::protocol::{ActorMessage, Registration};
+use awet_common::protocol::{ActorMessage, Registration, TransportKind};
 use awet_proto::v1 as pb;
 use awet_proto::v1::learner_server::{Learner, LearnerServer};
 use tokio::sync::mpsc;
@@ -36,7 +36,7 @@ impl From<Refusal> for Status {
     fn from(r: Refusal) -> Status {
         match r {
             Refusal::ActorId(_) | Refusal::Wire(_) => Status::invalid_argument(r.to_string()),
-            Refusal::NoShm | Refusal::Lockstep => Status::failed_precondition(r.to_string()),
+            Refusal::NoShm | Refusal::Lockstep | Refusal::Shm(_) => Status::failed_precondition(r.to_string()),
             Refusal::Offline(_) => Status::unavailable(r.to_string()),
             Refusal::Finished => Status::cancelled(r.to_string()),
         }
@@ -65,7 +65,12 @@ pub(super) type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Se
 impl Learner for LearnerService {
     async fn register(&self, request: Request<pb::RegisterRequest>) -> Result<Response<pb::RegisterReply>, Status> {
         let registration = Registration::try_from(request.into_inner()).map_err(Refusal::Wire)?;
-        let assigned = self.inbox.register(registration).await?;
+        let mut assigned = self.inbox.register(registration).await?;
+        // A shared-memory actor gets its own rollout service, made before it hears the name.
+        assigned.shm = match registration.transport {
+            TransportKind::Shm => Some(self.inbox.open_shm(registration.actor).await?),
+            TransportKind::Grpc => None,
+        };
         Ok(Response::new(pb::RegisterReply::from(&assigned)))
     }
 

@@ -9,7 +9,7 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use awet_common::protocol::{ActorMessage, Assignment, Registration, Rollout, Shape, Status, Weights, WireError};
+use awet_common::protocol::{ActorMessage, Assignment, Registration, Rollout, Shape, ShmServices, Status, Weights, WireError};
 use tokio::sync::{mpsc, oneshot, watch};
 
 use super::ingest::IngestError;
@@ -31,6 +31,10 @@ pub(super) enum Control {
     /// A message the edge refused, counted against the actor it names.
     Rejected(Option<u32>),
 }
+
+/// A request to the shared-memory thread to serve an actor's own rollout service (made if it
+/// is not yet), answered with the names the actor needs.
+pub(super) type ShmOpen = (u32, std::sync::mpsc::Sender<Result<ShmServices, String>>);
 
 /// What the owner last published.
 #[derive(Debug, Clone)]
@@ -59,15 +63,17 @@ pub struct Inbox {
     control: mpsc::UnboundedSender<Control>,
     snapshot: watch::Receiver<Arc<Snapshot>>,
     weights: watch::Receiver<Arc<Weights>>,
+    /// The shared-memory thread's requests, when shm is on.
+    shm: Option<std::sync::mpsc::Sender<ShmOpen>>,
 }
 
 /// An inbox and its queues (room for `queued` rollouts); `first` is the snapshot to show
 /// before the owner publishes one.
-pub(super) fn inbox(shape: Shape, queued: usize, first: Snapshot, weights: watch::Receiver<Arc<Weights>>) -> (Inbox, Queues) {
+pub(super) fn inbox(shape: Shape, queued: usize, first: Snapshot, weights: watch::Receiver<Arc<Weights>>, shm: Option<std::sync::mpsc::Sender<ShmOpen>>) -> (Inbox, Queues) {
     let (rollouts_tx, rollouts) = mpsc::channel(queued);
     let (control_tx, control) = mpsc::unbounded_channel();
     let (snapshot, snapshot_rx) = watch::channel(Arc::new(first));
-    (Inbox { shape, rollouts: rollouts_tx, control: control_tx, snapshot: snapshot_rx, weights }, Queues { rollouts, control, snapshot })
+    (Inbox { shape, rollouts: rollouts_tx, control: control_tx, snapshot: snapshot_rx, weights, shm }, Queues { rollouts, control, snapshot })
 }
 
 impl Inbox {
@@ -81,6 +87,19 @@ impl Inbox {
         let (tx, rx) = oneshot::channel();
         self.control.send(Control::Register(r, tx)).map_err(|_| Refusal::Finished)?;
         rx.await.unwrap_or(Err(Refusal::Finished))
+    }
+
+    /// The shared-memory services of `actor` (its own rollout service is made first, so the
+    /// actor can open it as soon as it hears the names).
+    pub async fn open_shm(&self, actor: u32) -> Result<ShmServices, Refusal> {
+        let Some(shm) = &self.shm else { return Err(Refusal::NoShm) };
+        let (tx, rx) = std::sync::mpsc::channel();
+        shm.send((actor, tx)).map_err(|_| Refusal::Shm("the shared-memory thread has stopped".into()))?;
+        let answer = tokio::task::spawn_blocking(move || rx.recv_timeout(Duration::from_secs(10))).await;
+        match answer {
+            Ok(Ok(result)) => result.map_err(Refusal::Shm),
+            _ => Err(Refusal::Shm("the shared-memory thread did not answer within 10 s".into())),
+        }
     }
 
     /// Delivers a message and waits for the owner's answer. A rollout is checked against the

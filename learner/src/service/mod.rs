@@ -60,7 +60,7 @@ pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown) -> Result<Report, 
         info_span!("offline").in_scope(|| offline_stage(cfg, &mut agent, &mut rng, shutdown, &mut |p| owner.set_phase(p)))?;
     let et = early_termination(cfg, expert.as_ref(), threshold, obs_dim);
     owner.st.expert_len = expert.as_ref().map_or(0, |e| e.len());
-    service.open(&mut owner, &agent.policy(), Assignment { early_termination: et, ..assignment(cfg, obs_dim, act_dim, Some(bound.port())) });
+    service.open(&mut owner, &agent.policy(), Assignment { early_termination: et, ..assignment(cfg, obs_dim, act_dim) });
     let broadcast = &mut service.broadcast;
 
     // The trainer loop: the one owner answers every message between updates.
@@ -170,9 +170,9 @@ fn write_status(owner: &Owner, run_dir: &Path) -> Result<(), TrainError> {
     std::fs::write(run_dir.join("status.json"), json).map_err(io_error(run_dir))
 }
 
-/// What registration assigns every actor of `cfg` (its shared-memory services named after the
-/// gRPC `port`), before the offline stage adds the ET check.
-pub fn assignment(cfg: &Config, obs_dim: usize, act_dim: usize, port: Option<u16>) -> Assignment {
+/// What registration assigns every actor of `cfg`, before the offline stage adds the ET check
+/// (and the gRPC edge a shared-memory actor's own services).
+pub fn assignment(cfg: &Config, obs_dim: usize, act_dim: usize) -> Assignment {
     Assignment {
         task: cfg.task,
         shape: Shape { steps: cfg.online.episode_steps, obs_dim, act_dim },
@@ -182,7 +182,7 @@ pub fn assignment(cfg: &Config, obs_dim: usize, act_dim: usize, port: Option<u16
         seed_stride: MAX_ACTOR_ID as u64,
         policy_version: 0,
         lockstep: cfg.service.lockstep,
-        shm: port.filter(|_| cfg.service.shm).map(shm::services),
+        shm: None,
         next_episode: 0,
     }
 }
@@ -245,9 +245,10 @@ impl Service {
         let st = State::new(cfg, obs_dim, act_dim, start);
         let (broadcast, weights) = Broadcast::new();
         let first = Snapshot { status: st.status(), done: false, open: false, at: Instant::now() };
-        let (inbox, queues) = inbox::inbox(st.shape, QUEUED_ROLLOUTS, first, weights);
+        let (shm_tx, shm_rx) = std::sync::mpsc::channel();
+        let (inbox, queues) = inbox::inbox(st.shape, QUEUED_ROLLOUTS, first, weights, cfg.service.shm.then_some(shm_tx));
         let owner = Owner::new(st, queues, runtime.handle().clone(), shutdown.clone());
-        spawn_shm(cfg, &inbox, bound)?;
+        spawn_shm(cfg, &inbox, bound, shm_rx)?;
         let server = Server::spawn(&runtime, cfg, &inbox, listener, bound)?;
         Ok((Service { inbox, bound, broadcast, server, runtime }, owner))
     }
@@ -284,7 +285,7 @@ impl Service {
 
 /// Starts the shared-memory transport on its own thread (iceoryx2 ports stay on the thread that
 /// made them), when shm is on; it reads the weights from the same `watch` as gRPC.
-fn spawn_shm(cfg: &Config, inbox: &Inbox, bound: SocketAddr) -> Result<(), TrainError> {
+fn spawn_shm(cfg: &Config, inbox: &Inbox, bound: SocketAddr, opens: std::sync::mpsc::Receiver<inbox::ShmOpen>) -> Result<(), TrainError> {
     if !cfg.service.shm {
         return Ok(());
     }
@@ -294,11 +295,11 @@ fn spawn_shm(cfg: &Config, inbox: &Inbox, bound: SocketAddr) -> Result<(), Train
     let (ready_tx, ready_rx) = std::sync::mpsc::channel();
     std::thread::Builder::new()
         .name("shm".into())
-        .spawn(move || shm::serve(&inbox, port, max_actors, buffer, ready_tx))
+        .spawn(move || shm::serve(&inbox, port, max_actors, buffer, &opens, ready_tx))
         .map_err(|e| TrainError::Listen(bound.to_string(), e.to_string()))?;
     match ready_rx.recv() {
         Ok(Ok(())) => Ok(()),
-        Ok(Err(e)) => Err(TrainError::Listen(format!("shared memory {}", shm::services(port).rollouts), e)),
+        Ok(Err(e)) => Err(TrainError::Listen(format!("shared memory awet/{port}/*"), e)),
         Err(_) => Err(TrainError::Listen(bound.to_string(), "the shared-memory thread stopped".into())),
     }
 }

@@ -245,12 +245,12 @@ mod tests {
         let cfg = Config::load(&path, &["service.max_ahead_steps=50".to_owned()]).expect("config");
         let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().expect("runtime");
         let mut st = State::new(&cfg, 10, 2, Instant::now());
-        st.assignment = Some(super::super::assignment(&cfg, 10, 2, None));
+        st.assignment = Some(super::super::assignment(&cfg, 10, 2));
         let (_weights, weights_rx) = tokio::sync::watch::channel(Arc::new(awet_common::protocol::Weights { version: 0, updates: 0, done: false, policy: awet_common::mlp::MlpPolicy::from_dense(Vec::new()) }));
         // Room in the queue for all four, so each arrival is seen queued before the next is
         // sent; senders waiting on a full queue are served in the same FIFO order (tokio's
         // bounded channel guarantees it).
-        let (edge, queues) = inbox(st.shape, 8, Snapshot { status: st.status(), done: false, open: false, at: Instant::now() }, weights_rx);
+        let (edge, queues) = inbox(st.shape, 8, Snapshot { status: st.status(), done: false, open: false, at: Instant::now() }, weights_rx, None);
         let mut owner = Owner::new(st, queues, rt.handle().clone(), Shutdown::new());
         for actor in [0, 1] {
             let e = edge.clone();

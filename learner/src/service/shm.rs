@@ -4,7 +4,7 @@
 //! (backpressure), this thread stops reading, the queue fills, and the actors' publishers block.
 
 use std::collections::VecDeque;
-use std::sync::mpsc::Sender;
+use std::sync::mpsc::{Receiver, Sender};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -16,20 +16,18 @@ use iceoryx2::prelude::*;
 use tokio::sync::oneshot::error::TryRecvError;
 use tracing::warn;
 
-use super::inbox::Inbox;
+use super::inbox::{Inbox, ShmOpen};
 use super::ingest::IngestError;
 
-/// The names of the shared-memory services of a learner whose gRPC server listens on `port`.
-pub(super) fn services(port: u16) -> ShmServices {
-    ShmServices { rollouts: shm::rollout_service(port), weights: shm::weights_service(port) }
-}
-
-/// Serves until the process ends. `ready` hears whether the services could be made.
+/// Serves until the process ends. `ready` hears whether the services could be made; `opens`
+/// brings the registrations of shared-memory actors, each answered once that actor's own
+/// rollout service is made.
 pub fn serve(
     inbox: &Inbox,
     port: u16,
     max_actors: usize,
     buffer: usize,
+    opens: &Receiver<ShmOpen>,
     ready: Sender<Result<(), String>>,
 ) {
     let mut weights = inbox.weights();
@@ -38,13 +36,12 @@ pub fn serve(
             set_log_level(LogLevel::Error);
             NodeBuilder::new().create::<ipc::Service>()
         }.map_err(|e| format!("iceoryx2 node: {e:?}"))?;
-        let rollouts = shm::learner_rollouts(&node, &shm::rollout_service(port), max_actors, buffer)?;
-        let ready = shm::learner_ready(&node, &shm::rollout_service(port), max_actors)?;
+        let ready = shm::learner_ready(&node, &shm::ready_event(port), max_actors)?;
         // Sized for the policy as first published; larger ones reallocate.
         let publisher = shm::learner_weights(&node, &shm::weights_service(port), max_actors, 1 << 16)?;
-        Ok::<_, String>((node, rollouts, ready, publisher))
+        Ok::<_, String>((node, ready, publisher))
     })();
-    let (_node, rollouts, ready, publisher) = match ports {
+    let (node, ready, publisher) = match ports {
         Ok(p) => {
             let _ = ready.send(Ok(()));
             p
@@ -81,8 +78,15 @@ pub fn serve(
         });
         let mut pending: Option<Message> = None;
         let mut last_connect = std::time::Instant::now();
+        // Each shared-memory actor's own rollout service, read in turn.
+        let mut actors: Vec<(u32, shm::RolloutSubscriber)> = Vec::new();
+        let mut turn = 0;
         loop {
             let mut busy = false;
+            while let Ok((actor, answer)) = opens.try_recv() {
+                busy = true;
+                let _ = answer.send(open_actor(&node, port, max_actors, buffer, actor, &mut actors));
+            }
             // New subscribers get the newest weights (history) when connections update.
             if last_connect.elapsed() > Duration::from_millis(10) {
                 last_connect = std::time::Instant::now();
@@ -100,14 +104,22 @@ pub fn serve(
                     warn!("shared-memory weights v{}: {e}", w.version);
                 }
             }
+            // The actor after the one last read goes first, so under backpressure every actor
+            // gets its turn.
             if pending.is_none() {
-                match rollouts.receive() {
-                    Ok(Some(sample)) => {
-                        let h = *sample.user_header();
-                        pending = Some(shm::message_from_sample(&h, sample.payload()).map_err(|e| (h.actor_id, h.episode, e)));
+                for k in 0..actors.len() {
+                    let i = (turn + 1 + k) % actors.len();
+                    let (actor, subscriber) = &actors[i];
+                    match subscriber.receive() {
+                        Ok(Some(sample)) => {
+                            let h = *sample.user_header();
+                            pending = Some(message(*actor, &h, sample.payload()));
+                            turn = i;
+                            break;
+                        }
+                        Ok(None) => {}
+                        Err(e) => warn!("shared-memory receive from actor {actor}: {e:?}"),
                     }
-                    Ok(None) => {}
-                    Err(e) => warn!("shared-memory receive: {e:?}"),
                 }
             }
             if let Some(m) = pending.take() {
@@ -130,6 +142,27 @@ pub fn serve(
             }
         }
     });
+}
+
+/// Makes (or finds) `actor`'s rollout service and returns the names the actor needs.
+fn open_actor(node: &Node<ipc::Service>, port: u16, max_actors: usize, buffer: usize, actor: u32, actors: &mut Vec<(u32, shm::RolloutSubscriber)>) -> Result<ShmServices, String> {
+    let rollouts = shm::rollout_service(port, actor);
+    if !actors.iter().any(|(a, _)| *a == actor) {
+        if actors.len() >= max_actors {
+            return Err(format!("this learner serves at most {max_actors} shared-memory actors (service.shm_max_actors)"));
+        }
+        actors.push((actor, shm::learner_rollouts(node, &rollouts, buffer)?));
+    }
+    Ok(ShmServices { rollouts, ready: shm::ready_event(port), weights: shm::weights_service(port) })
+}
+
+/// A sample from `actor`'s own service as a message: it must speak for that actor (a sample
+/// naming another is refused, counted against the service's actor).
+fn message(actor: u32, h: &shm::RolloutHeader, payload: &[f32]) -> Message {
+    if h.actor_id != actor {
+        return Err((actor, h.episode, WireError::invalid("actor_id", format!("{} in a sample on actor {actor}'s own service", h.actor_id))));
+    }
+    shm::message_from_sample(h, payload).map_err(|e| (actor, h.episode, e))
 }
 
 fn refused(e: &IngestError) {

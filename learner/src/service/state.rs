@@ -82,6 +82,8 @@ pub enum Refusal {
     Lockstep,
     #[error("the run is finished")]
     Finished,
+    #[error("shared memory: {0}")]
+    Shm(String),
 }
 
 /// What the trainer loop does next.
