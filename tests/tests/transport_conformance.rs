@@ -390,3 +390,34 @@ fn abandoned_grpc_calls_leave_nothing_behind() {
     assert_eq!(actor_status(&s, 8).kept, 1);
     l.end();
 }
+
+/// gRPC alone: a message over `service.max_message_mib` (16 MiB) is answered with
+/// `RESOURCE_EXHAUSTED` and counted, not met with silence, and the learner goes on.
+#[test]
+fn an_oversized_grpc_message_is_answered_and_counted() {
+    use awet_common::protocol::ActorMessage;
+    use awet_proto::v1 as pb;
+    use awet_proto::v1::learner_client::LearnerClient;
+
+    let l = Learner::start();
+    let mut actor = l.transport(TransportKind::Grpc, 11);
+    let mut huge = rollout(l.dims, 11, 1);
+    huge.obs = vec![0.0; 5_500_000];
+    let msg = pb::ActorMessage::from(&ActorMessage::Rollout(huge));
+    let code = l.rt.block_on(async {
+        let client = LearnerClient::connect(l.url.clone()).await.expect("connect");
+        let mut client = client.max_encoding_message_size(64 << 20).max_decoding_message_size(64 << 20);
+        match client.submit_rollouts(tokio_stream::iter(vec![msg])).await {
+            Ok(resp) => match resp.into_inner().message().await {
+                Err(s) => s.code(),
+                Ok(a) => panic!("the oversized message got {a:?}"),
+            },
+            Err(s) => s.code(),
+        }
+    });
+    assert_eq!(code, tonic::Code::ResourceExhausted);
+    l.wait_for("the oversized message counted", |s| s.rejected == 1);
+    assert_eq!(actor.ship(&rollout(l.dims, 11, 0)), Ok(Flow::Continue));
+    l.wait_for("a good rollout stored after it", |s| s.episodes_kept == 1);
+    l.end();
+}

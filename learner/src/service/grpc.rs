@@ -43,6 +43,17 @@ impl From<Refusal> for Status {
     }
 }
 
+/// The answer to a message the stream could not decode: `RESOURCE_EXHAUSTED` for one over
+/// `service.max_message_mib`, `INVALID_ARGUMENT` for bytes that are no message; `None` when the
+/// stream failed for another cause (the client went away).
+fn undecodable(status: &Status) -> Option<Status> {
+    match status.code() {
+        tonic::Code::OutOfRange | tonic::Code::ResourceExhausted => Some(Status::resource_exhausted(status.message())),
+        tonic::Code::Internal | tonic::Code::InvalidArgument if status.message().contains("decode") => Some(Status::invalid_argument(status.message())),
+        _ => None,
+    }
+}
+
 /// Who a wire message says it is from, before it is converted (so a bad one is counted against
 /// its actor); `None` for a message that names no one.
 fn sender(m: &pb::ActorMessage) -> Option<(u32, u64)> {
@@ -84,7 +95,16 @@ impl Learner for LearnerService {
             while let Some(msg) = inbound.next().await {
                 let msg = match msg {
                     Ok(m) => m,
-                    Err(_) => break, // the actor went away; what it sent before is kept
+                    Err(status) => {
+                        // A message too large or undecodable is answered with why (and counted),
+                        // then the stream ends; an actor that went away hears nothing. What was
+                        // sent before is kept.
+                        if let Some(reply) = undecodable(&status) {
+                            let _ = inbox.reject(None, awet_common::protocol::WireError::invalid("message", status.message().to_owned()));
+                            let _ = tx.send(Err(reply)).await;
+                        }
+                        break;
+                    }
                 };
                 let from = sender(&msg);
                 let (episode, result) = match ActorMessage::try_from(msg) {
