@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Before/after benchmark of a change: builds the update and transport benches of commit BASE
 # (in a git worktree) and of the checkout, then runs them alternately, ROUNDS times (2), on this
-# machine; stop background training first (kill -STOP) so both sides see a quiet machine.
-# Usage: bash deploy/bench-compare.sh BASE > compare.log
+# machine. Both sides need a quiet machine: PAUSE="PID ..." names background processes (training
+# runs) to stop with SIGSTOP once the builds are done, and to continue when the script exits.
+# Usage: [ROUNDS=2] [PAUSE="PID ..."] bash deploy/bench-compare.sh BASE > compare.log
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 base="${1:?usage: bench-compare.sh BASE_COMMIT}"
@@ -23,6 +24,12 @@ build "$work/before" "$work/bin-before"
 touch proto/proto/awet.proto
 build "$root" "$work/bin-after"
 export LD_LIBRARY_PATH="$root/third_party/mujoco/lib"
+if [ -n "${PAUSE:-}" ]; then
+    # shellcheck disable=SC2086
+    trap 'kill -CONT $PAUSE 2>/dev/null || true' EXIT
+    # shellcheck disable=SC2086
+    kill -STOP $PAUSE
+fi
 echo "# $(date -u +%FT%TZ), $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs); before $base, after $(git rev-parse --short HEAD)"
 for round in $(seq "${ROUNDS:-2}"); do
     for side in before after; do

@@ -6,10 +6,13 @@
 //! What the edges read back (status, done, the policy version) is the snapshot the owner
 //! publishes after every change; the weights come from the broadcast's `watch`.
 
+use std::future::Future;
+use std::pin::Pin;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use awet_common::protocol::{ActorMessage, Assignment, Registration, Rollout, Shape, ShmServices, Status, Weights, WireError};
+use tokio::runtime::Handle;
 use tokio::sync::{mpsc, oneshot, watch};
 
 use super::ingest::IngestError;
@@ -22,6 +25,40 @@ pub(super) type Reply<T> = oneshot::Sender<T>;
 
 /// A checked rollout and where its answer goes.
 pub(super) type Envelope = (Rollout, Reply<Result<(), IngestError>>);
+
+/// Where the owner's answer to a message comes.
+pub(super) type Answer = oneshot::Receiver<Result<(), IngestError>>;
+
+/// A place in the rollout queue's line, held while the queue is full.
+type Place = Pin<Box<dyn Future<Output = Result<mpsc::OwnedPermit<Envelope>, mpsc::error::SendError<()>>> + Send>>;
+
+/// A message checked by its edge and ready for the owner.
+pub(super) struct Parcel {
+    item: Item,
+    answer: Answer,
+    place: Option<Place>,
+}
+
+impl std::fmt::Debug for Parcel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Parcel").field("item", &self.item).field("waiting", &self.place.is_some()).finish_non_exhaustive()
+    }
+}
+
+#[derive(Debug)]
+enum Item {
+    Rollout(Envelope),
+    Control(Control),
+}
+
+/// What [`Inbox::offer`] did with a parcel.
+#[derive(Debug)]
+pub(super) enum Offered {
+    /// In the owner's queue; its answer comes here.
+    Delivered(Answer),
+    /// The queue stayed full: offer it again.
+    Waiting(Parcel),
+}
 
 /// What the owner answers besides rollouts.
 #[derive(Debug)]
@@ -106,30 +143,61 @@ impl Inbox {
     /// run's shape first, and waits its turn in the queue while the learner holds the actors
     /// back.
     pub async fn submit(&self, m: ActorMessage) -> Result<(), IngestError> {
-        let (tx, rx) = oneshot::channel();
-        match m {
-            ActorMessage::Rollout(r) => {
-                self.check(&r)?;
-                self.rollouts.send((r, tx)).await.map_err(|_| IngestError::Done)?;
-            }
-            ActorMessage::Discarded(d) => self.control.send(Control::Discarded(d, tx)).map_err(|_| IngestError::Done)?,
+        let Parcel { item, answer, .. } = self.parcel(m)?;
+        match item {
+            Item::Rollout(e) => self.rollouts.send(e).await.map_err(|_| IngestError::Done)?,
+            Item::Control(c) => self.control.send(c).map_err(|_| IngestError::Done)?,
         }
-        rx.await.unwrap_or(Err(IngestError::Done))
+        answer.await.unwrap_or(Err(IngestError::Done))
     }
 
-    /// [`Inbox::submit`] for a thread outside the async runtime (the shared-memory edge),
-    /// without waiting for the answer: it comes on the returned channel. The send itself waits
-    /// while the rollout queue is full (the backpressure).
-    pub fn send_blocking(&self, m: ActorMessage) -> Result<oneshot::Receiver<Result<(), IngestError>>, IngestError> {
-        let (tx, rx) = oneshot::channel();
-        match m {
+    /// A message checked (a rollout against the run's shape) and made ready for the owner.
+    pub(super) fn parcel(&self, m: ActorMessage) -> Result<Parcel, IngestError> {
+        let (tx, answer) = oneshot::channel();
+        let item = match m {
             ActorMessage::Rollout(r) => {
                 self.check(&r)?;
-                self.rollouts.blocking_send((r, tx)).map_err(|_| IngestError::Done)?;
+                Item::Rollout((r, tx))
             }
-            ActorMessage::Discarded(d) => self.control.send(Control::Discarded(d, tx)).map_err(|_| IngestError::Done)?,
+            ActorMessage::Discarded(d) => Item::Control(Control::Discarded(d, tx)),
+        };
+        Ok(Parcel { item, answer, place: None })
+    }
+
+    /// [`Inbox::submit`] for a thread outside the async runtime (the shared-memory edge), which
+    /// must not block for long: delivers `p` if the rollout queue has room within `wait`, or
+    /// gives it back still holding its place in the queue's line (offer it again). The owner's
+    /// answer comes on the returned channel.
+    pub(super) fn offer(&self, runtime: &Handle, mut p: Parcel, wait: Duration) -> Result<Offered, IngestError> {
+        let envelope = match p.item {
+            Item::Control(c) => {
+                self.control.send(c).map_err(|_| IngestError::Done)?;
+                return Ok(Offered::Delivered(p.answer));
+            }
+            Item::Rollout(e) => e,
+        };
+        if p.place.is_none() {
+            match self.rollouts.try_send(envelope) {
+                Ok(()) => return Ok(Offered::Delivered(p.answer)),
+                Err(mpsc::error::TrySendError::Closed(_)) => return Err(IngestError::Done),
+                Err(mpsc::error::TrySendError::Full(e)) => {
+                    p.item = Item::Rollout(e);
+                    p.place = Some(Box::pin(self.rollouts.clone().reserve_owned()));
+                }
+            }
+        } else {
+            p.item = Item::Rollout(envelope);
         }
-        Ok(rx)
+        let place = p.place.as_mut().expect("a place in line");
+        match runtime.block_on(async { tokio::time::timeout(wait, place).await }) {
+            Ok(Ok(permit)) => {
+                let Item::Rollout(e) = p.item else { unreachable!("a rollout waits in line") };
+                permit.send(e);
+                Ok(Offered::Delivered(p.answer))
+            }
+            Ok(Err(_)) => Err(IngestError::Done),
+            Err(_) => Ok(Offered::Waiting(p)),
+        }
     }
 
     fn check(&self, r: &Rollout) -> Result<(), IngestError> {

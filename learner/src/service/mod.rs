@@ -248,7 +248,7 @@ impl Service {
         let (shm_tx, shm_rx) = std::sync::mpsc::channel();
         let (inbox, queues) = inbox::inbox(st.shape, QUEUED_ROLLOUTS, first, weights, cfg.service.shm.then_some(shm_tx));
         let owner = Owner::new(st, queues, runtime.handle().clone(), shutdown.clone());
-        spawn_shm(cfg, &inbox, bound, shm_rx)?;
+        spawn_shm(cfg, &inbox, runtime.handle().clone(), bound, shm_rx)?;
         let server = Server::spawn(&runtime, cfg, &inbox, listener, bound)?;
         Ok((Service { inbox, bound, broadcast, server, runtime }, owner))
     }
@@ -285,7 +285,7 @@ impl Service {
 
 /// Starts the shared-memory transport on its own thread (iceoryx2 ports stay on the thread that
 /// made them), when shm is on; it reads the weights from the same `watch` as gRPC.
-fn spawn_shm(cfg: &Config, inbox: &Inbox, bound: SocketAddr, opens: std::sync::mpsc::Receiver<inbox::ShmOpen>) -> Result<(), TrainError> {
+fn spawn_shm(cfg: &Config, inbox: &Inbox, runtime: tokio::runtime::Handle, bound: SocketAddr, opens: std::sync::mpsc::Receiver<inbox::ShmOpen>) -> Result<(), TrainError> {
     if !cfg.service.shm {
         return Ok(());
     }
@@ -295,7 +295,7 @@ fn spawn_shm(cfg: &Config, inbox: &Inbox, bound: SocketAddr, opens: std::sync::m
     let (ready_tx, ready_rx) = std::sync::mpsc::channel();
     std::thread::Builder::new()
         .name("shm".into())
-        .spawn(move || shm::serve(&inbox, port, max_actors, buffer, &opens, ready_tx))
+        .spawn(move || shm::serve(&inbox, &runtime, port, max_actors, buffer, &opens, ready_tx))
         .map_err(|e| TrainError::Listen(bound.to_string(), e.to_string()))?;
     match ready_rx.recv() {
         Ok(Ok(())) => Ok(()),

@@ -261,7 +261,8 @@ mod tests {
         }
         let send = |actor: u32, episode: u64| {
             let e = edge.clone();
-            std::thread::spawn(move || e.send_blocking(ActorMessage::Rollout(rollout(actor, episode))).and_then(|answer| answer.blocking_recv().unwrap_or(Err(IngestError::Done))))
+            let rt = rt.handle().clone();
+            std::thread::spawn(move || rt.block_on(e.submit(ActorMessage::Rollout(rollout(actor, episode)))))
         };
         let first = send(0, 0);
         while !first.is_finished() {

@@ -10,13 +10,12 @@ use std::time::Duration;
 
 use awet_common::protocol::{ActorMessage, ShmServices, Weights, WireError};
 use awet_proto::shm;
-use crossbeam_channel::SendTimeoutError;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use tokio::sync::oneshot::error::TryRecvError;
 use tracing::warn;
 
-use super::inbox::{Inbox, ShmOpen};
+use super::inbox::{Answer, Inbox, Offered, Parcel, ShmOpen};
 use super::ingest::IngestError;
 
 /// Serves until the process ends. `ready` hears whether the services could be made; `opens`
@@ -24,6 +23,7 @@ use super::ingest::IngestError;
 /// rollout service is made.
 pub fn serve(
     inbox: &Inbox,
+    runtime: &tokio::runtime::Handle,
     port: u16,
     max_actors: usize,
     buffer: usize,
@@ -51,97 +51,87 @@ pub fn serve(
             return;
         }
     };
-    // Messages go into the same inbox as gRPC's, from a helper thread, so this one keeps
-    // publishing weights while the actors are held back. The hand-over holds one message: while
-    // the inbox's queue is full, the helper waits, this thread stops reading, the iceoryx2
-    // queue fills and the publishers block. Shared memory has no acknowledgement, so the helper
-    // does not wait for the owner's answers (which would serialize the two threads); it logs
-    // the refusals as they come.
-    let (to_ingest, from_reader) = crossbeam_channel::bounded::<Message>(0);
-    std::thread::scope(|scope| {
-        scope.spawn(move || {
-            let mut answers = VecDeque::new();
-            for m in from_reader {
-                match m.map_err(|(actor, episode, e)| inbox.reject(Some((actor, episode)), e)).and_then(|m| inbox.send_blocking(m)) {
-                    Ok(answer) => answers.push_back(answer),
-                    Err(e) => refused(&e),
-                }
-                while let Some(answer) = answers.front_mut() {
-                    match answer.try_recv() {
-                        Ok(Err(e)) => refused(&e),
-                        Ok(Ok(())) | Err(TryRecvError::Closed) => {}
-                        Err(TryRecvError::Empty) => break,
-                    }
-                    answers.pop_front();
-                }
-            }
-        });
-        let mut pending: Option<Message> = None;
-        let mut last_connect = std::time::Instant::now();
-        // Each shared-memory actor's own rollout service, read in turn.
-        let mut actors: Vec<(u32, shm::RolloutSubscriber)> = Vec::new();
-        let mut turn = 0;
-        loop {
-            let mut busy = false;
-            while let Ok((actor, answer)) = opens.try_recv() {
-                busy = true;
-                let _ = answer.send(open_actor(&node, port, max_actors, buffer, actor, &mut actors));
-            }
-            // New subscribers get the newest weights (history) when connections update.
-            if last_connect.elapsed() > Duration::from_millis(10) {
-                last_connect = std::time::Instant::now();
-                if let Err(e) = publisher.update_connections() {
-                    warn!("shared-memory weights connections: {e:?}");
-                }
-            }
-            // Only the newest weights matter. After the final ones the thread keeps reading
-            // (rollouts still queued are counted as late, and no actor stays blocked) until
-            // the process ends.
-            if weights.has_changed().unwrap_or(false) {
-                let w = Arc::clone(&weights.borrow_and_update());
-                busy = true;
-                if let Err(e) = publish(&publisher, &w) {
-                    warn!("shared-memory weights v{}: {e}", w.version);
-                }
-            }
-            // The actor after the one last read goes first, so under backpressure every actor
-            // gets its turn.
-            if pending.is_none() {
-                for k in 0..actors.len() {
-                    let i = (turn + 1 + k) % actors.len();
-                    let (actor, subscriber) = &actors[i];
-                    match subscriber.receive() {
-                        Ok(Some(sample)) => {
-                            let h = *sample.user_header();
-                            pending = Some(message(*actor, &h, sample.payload()));
-                            turn = i;
-                            break;
-                        }
-                        Ok(None) => {}
-                        Err(e) => warn!("shared-memory receive from actor {actor}: {e:?}"),
-                    }
-                }
-            }
-            if let Some(m) = pending.take() {
-                // Waits up to 1 ms for the ingest thread, then looks at the weights again.
-                match to_ingest.send_timeout(m, Duration::from_millis(1)) {
-                    Ok(()) => busy = true,
-                    Err(SendTimeoutError::Timeout(m)) => {
-                        pending = Some(m);
-                        busy = true;
-                    }
-                    Err(SendTimeoutError::Disconnected(_)) => return,
-                }
-            }
-            // Idle: sleep until an actor's notify, or 1 ms to look at the weights.
-            if !busy
-                && let Err(e) = ready.timed_wait(|_| {}, Duration::from_millis(1))
-            {
-                warn!("shared-memory event: {e:?}");
-                std::thread::sleep(Duration::from_millis(1));
+    // Messages go into the same inbox as gRPC's. While the inbox's queue is full, one message
+    // waits here, in the queue's line, this thread stops reading, the iceoryx2 queues fill and
+    // the publishers block; it keeps publishing weights meanwhile. Shared memory has no
+    // acknowledgement, so the owner's answers are not waited for (which would serialize the
+    // two threads); refusals are logged as they come.
+    let mut pending: Option<Parcel> = None;
+    let mut answers: VecDeque<Answer> = VecDeque::new();
+    let mut last_connect = std::time::Instant::now();
+    // Each shared-memory actor's own rollout service, read in turn.
+    let mut actors: Vec<(u32, shm::RolloutSubscriber)> = Vec::new();
+    let mut turn = 0;
+    loop {
+        let mut busy = false;
+        while let Ok((actor, answer)) = opens.try_recv() {
+            busy = true;
+            let _ = answer.send(open_actor(&node, port, max_actors, buffer, actor, &mut actors));
+        }
+        // New subscribers get the newest weights (history) when connections update.
+        if last_connect.elapsed() > Duration::from_millis(10) {
+            last_connect = std::time::Instant::now();
+            if let Err(e) = publisher.update_connections() {
+                warn!("shared-memory weights connections: {e:?}");
             }
         }
-    });
+        // Only the newest weights matter. After the final ones the thread keeps reading
+        // (rollouts still queued are counted as late, and no actor stays blocked) until
+        // the process ends.
+        if weights.has_changed().unwrap_or(false) {
+            let w = Arc::clone(&weights.borrow_and_update());
+            busy = true;
+            if let Err(e) = publish(&publisher, &w) {
+                warn!("shared-memory weights v{}: {e}", w.version);
+            }
+        }
+        // The actor after the one last read goes first, so under backpressure every actor
+        // gets its turn.
+        if pending.is_none() {
+            for k in 0..actors.len() {
+                let i = (turn + 1 + k) % actors.len();
+                let (actor, subscriber) = &actors[i];
+                match subscriber.receive() {
+                    Ok(Some(sample)) => {
+                        let h = *sample.user_header();
+                        let m = message(*actor, &h, sample.payload());
+                        match m.map_err(|(actor, episode, e)| inbox.reject(Some((actor, episode)), e)).and_then(|m| inbox.parcel(m)) {
+                            Ok(p) => pending = Some(p),
+                            Err(e) => refused(&e),
+                        }
+                        turn = i;
+                        break;
+                    }
+                    Ok(None) => {}
+                    Err(e) => warn!("shared-memory receive from actor {actor}: {e:?}"),
+                }
+            }
+        }
+        if let Some(p) = pending.take() {
+            // Waits up to 1 ms for room in the queue, then looks at the weights again.
+            busy = true;
+            match inbox.offer(runtime, p, Duration::from_millis(1)) {
+                Ok(Offered::Delivered(answer)) => answers.push_back(answer),
+                Ok(Offered::Waiting(p)) => pending = Some(p),
+                Err(e) => refused(&e),
+            }
+        }
+        while let Some(answer) = answers.front_mut() {
+            match answer.try_recv() {
+                Ok(Err(e)) => refused(&e),
+                Ok(Ok(())) | Err(TryRecvError::Closed) => {}
+                Err(TryRecvError::Empty) => break,
+            }
+            answers.pop_front();
+        }
+        // Idle: sleep until an actor's notify, or 1 ms to look at the weights.
+        if !busy
+            && let Err(e) = ready.timed_wait(|_| {}, Duration::from_millis(1))
+        {
+            warn!("shared-memory event: {e:?}");
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
 }
 
 /// Makes (or finds) `actor`'s rollout service and returns the names the actor needs.
@@ -171,8 +161,7 @@ fn refused(e: &IngestError) {
     }
 }
 
-/// What the reader hands to the ingest thread, in arrival order: a message, or why a sample
-/// is not one (with the actor and episode its header names).
+/// A sample as a message, or why it is not one (with the actor and episode its header names).
 type Message = Result<ActorMessage, (u32, u64, WireError)>;
 
 fn publish(publisher: &shm::WeightsPublisher, w: &Weights) -> Result<(), String> {
