@@ -56,7 +56,7 @@ pub fn judge(seed: u64, episode_return: f64, distances: &[f64], success_distance
 }
 
 /// The result of an evaluation.
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Default, Serialize, PartialEq)]
 pub struct EvalReport {
     pub success_rate: f64,
     pub mean_return: f64,

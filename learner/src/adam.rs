@@ -143,7 +143,7 @@ mod tests {
 }
 
 /// Adam on one scalar (SAC's log α), with PyTorch's defaults (β = 0.9, 0.999; ε = 1e-8).
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy, Default, serde::Serialize, serde::Deserialize)]
 pub struct ScalarAdam {
     m: f64,
     v: f64,

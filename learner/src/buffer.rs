@@ -6,6 +6,8 @@ use awet_common::demos::DemoSet;
 use awet_common::rollout::Episode;
 use rand::Rng;
 
+use crate::checkpoint::{CheckpointError, Tensors};
+
 use crate::awet::mc_returns;
 use crate::config::QeTail;
 
@@ -274,6 +276,99 @@ impl AgentBuffer {
         let j = (self.head + self.capacity - self.len + i) % self.capacity;
         let (o, a, s) = (self.store.obs_dim, self.store.act_dim, &self.store);
         Some((&s.obs[j * o..(j + 1) * o], &s.act[j * a..(j + 1) * a], s.rew[j], &s.next_obs[j * o..(j + 1) * o], s.done[j] != 0.0))
+    }
+}
+
+impl Store {
+    /// The first `rows` rows, as tensors named `PREFIX/obs` etc.
+    fn save(&self, t: &mut Tensors, prefix: &str, rows: usize) {
+        let (o, a) = (self.obs_dim, self.act_dim);
+        t.put_f32(format!("{prefix}/obs"), &[rows, o], &self.obs[..rows * o]);
+        t.put_f32(format!("{prefix}/act"), &[rows, a], &self.act[..rows * a]);
+        t.put_f32(format!("{prefix}/rew"), &[rows], &self.rew[..rows]);
+        t.put_f32(format!("{prefix}/next_obs"), &[rows, o], &self.next_obs[..rows * o]);
+        t.put_f32(format!("{prefix}/done"), &[rows], &self.done[..rows]);
+        if !self.q_e.is_empty() {
+            t.put_f32(format!("{prefix}/q_e"), &[rows], &self.q_e[..rows]);
+        }
+    }
+
+    /// `rows` rows of what [`Store::save`] wrote into the start of this store's columns
+    /// (which must hold that many), checking every length.
+    fn load(&mut self, t: &Tensors, prefix: &str, rows: usize, q_e: bool) -> Result<(), CheckpointError> {
+        let (o, a) = (self.obs_dim, self.act_dim);
+        let fill = |name: &str, dst: &mut Vec<f32>, width: usize| -> Result<(), CheckpointError> {
+            let v = t.f32_len(&format!("{prefix}/{name}"), rows * width)?;
+            if dst.len() < v.len() {
+                dst.resize(v.len(), 0.0);
+            }
+            dst[..v.len()].copy_from_slice(&v);
+            Ok(())
+        };
+        fill("obs", &mut self.obs, o)?;
+        fill("act", &mut self.act, a)?;
+        fill("rew", &mut self.rew, 1)?;
+        fill("next_obs", &mut self.next_obs, o)?;
+        fill("done", &mut self.done, 1)?;
+        if q_e {
+            fill("q_e", &mut self.q_e, 1)?;
+        }
+        Ok(())
+    }
+}
+
+/// Where D_A's ring stands, for a checkpoint.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct RingState {
+    pub head: usize,
+    pub len: usize,
+}
+
+impl AgentBuffer {
+    pub fn obs_dim(&self) -> usize {
+        self.store.obs_dim
+    }
+
+    pub fn act_dim(&self) -> usize {
+        self.store.act_dim
+    }
+
+    /// D_A's rows held (tensors `d_a/*`) and where its ring stands.
+    pub fn save(&self, t: &mut Tensors) -> RingState {
+        // Rows past `len` have never been written: only a full ring is stored whole.
+        self.store.save(t, "d_a", self.len);
+        RingState { head: self.head, len: self.len }
+    }
+
+    /// D_A as [`AgentBuffer::save`] left it, into this empty buffer of the same shape.
+    pub fn load(&mut self, t: &Tensors, ring: RingState) -> Result<(), CheckpointError> {
+        if ring.len > self.capacity || ring.head >= self.capacity.max(1) || (ring.len < self.capacity && ring.head != ring.len) {
+            return Err(CheckpointError::field("d_a", format!("head {} and length {} do not fit a ring of {}", ring.head, ring.len, self.capacity)));
+        }
+        self.store.load(t, "d_a", ring.len, false)?;
+        (self.head, self.len) = (ring.head, ring.len);
+        Ok(())
+    }
+}
+
+impl ExpertBuffer {
+    /// D_E whole: its transitions (tensors `d_e/*`) and each episode's observations (f64,
+    /// `d_e/episodes/K`).
+    pub fn save(&self, t: &mut Tensors) {
+        self.store.save(t, "d_e", self.len());
+        for (k, ep) in self.episodes.iter().enumerate() {
+            t.put_f64(format!("d_e/episodes/{k:04}"), &[ep.len() / self.obs_dim().max(1), self.obs_dim()], ep);
+        }
+    }
+
+    /// D_E as [`ExpertBuffer::save`] wrote it.
+    pub fn load(t: &Tensors, obs_dim: usize, act_dim: usize) -> Result<Self, CheckpointError> {
+        let (shape, _) = t.f32("d_e/rew")?;
+        let rows = shape.first().copied().unwrap_or(0);
+        let mut store = Store::with_capacity(obs_dim, act_dim, rows);
+        store.load(t, "d_e", rows, true)?;
+        let episodes = t.names_under("d_e/episodes/").map(|name| t.f64(name).map(|(_, v)| v)).collect::<Result<Vec<_>, _>>()?;
+        Ok(ExpertBuffer { store, episodes })
     }
 }
 

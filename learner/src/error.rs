@@ -9,7 +9,7 @@ use awet_common::demos;
 pub enum TrainError {
     #[error("run directory {}: {source}", path.display())]
     RunDir { path: PathBuf, source: std::io::Error },
-    #[error("run directory {} holds a run already ({file} is there): it is not overwritten; give another --run-dir, or remove it to start over (resuming a run is not built yet)", path.display())]
+    #[error("run directory {} holds a run already ({file} is there): it is not overwritten; continue it with --resume, give another --run-dir, or remove it to start over", path.display())]
     RunDirTaken { path: PathBuf, file: &'static str },
     #[error(transparent)]
     Demos(#[from] demos::DemoError),
@@ -23,6 +23,12 @@ pub enum TrainError {
     Thread(std::io::Error),
     #[error("demo file has {have} episodes, demos.count asks for {want}")]
     TooFewDemos { have: usize, want: usize },
+    #[error("cannot resume: {0}")]
+    Resume(String),
+    #[error("cannot resume: the config differs from the checkpoint's in {}; only {} may change", .0.join(", "), crate::config::RESUME_SAFE_FIELDS.join(", "))]
+    ConfigChanged(Vec<String>),
+    #[error(transparent)]
+    Checkpoint(#[from] crate::checkpoint::CheckpointError),
     /// A requested stop (SIGINT, SIGTERM): what the run had is written, without the final
     /// evaluation. Not a failure: the binary exits 0.
     #[error("stopped on request after {kept} kept episodes (policy written, no final evaluation)")]

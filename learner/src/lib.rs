@@ -26,6 +26,7 @@ pub mod adam;
 pub mod agent;
 pub mod awet;
 pub mod buffer;
+pub mod checkpoint;
 pub mod config;
 pub mod error;
 pub mod fpu;

@@ -120,6 +120,49 @@ impl Mlp {
     }
 }
 
+impl Mlp {
+    /// Every weight's and bias's id, named `LAYER/weight` and `LAYER/bias`.
+    pub fn param_ids(&self) -> Vec<(String, ParamId)> {
+        let mut out = Vec::with_capacity(2 * self.layers.len());
+        for (i, l) in self.layers.iter().enumerate() {
+            out.push((format!("{i}/weight"), l.weight.id));
+            if let Some(b) = &l.bias {
+                out.push((format!("{i}/bias"), b.id));
+            }
+        }
+        out
+    }
+
+    /// Sets every layer's weight and bias to `layers` (as [`Mlp::export`] gives them), keeping
+    /// each parameter's id, device and gradient requirement. Shapes must match.
+    pub fn import(&mut self, layers: &[(Vec<usize>, Vec<f32>, Vec<f32>)]) -> Result<(), String> {
+        if layers.len() != self.layers.len() {
+            return Err(format!("{} layers, the network has {}", layers.len(), self.layers.len()));
+        }
+        for (i, (l, (shape, w, b))) in self.layers.iter_mut().zip(layers).enumerate() {
+            let dims = l.weight.val().dims();
+            if shape.as_slice() != dims || w.len() != dims[0] * dims[1] {
+                return Err(format!("layer {i}: weight {shape:?} ({} values), the network's is {dims:?}", w.len()));
+            }
+            l.weight = set(l.weight.clone(), TensorData::new(w.clone(), dims));
+            if let Some(bias) = l.bias.take() {
+                if b.len() != dims[1] {
+                    return Err(format!("layer {i}: bias of {} values, the network's has {}", b.len(), dims[1]));
+                }
+                l.bias = Some(set(bias, TensorData::new(b.clone(), [dims[1]])));
+            }
+        }
+        Ok(())
+    }
+}
+
+fn set<const D: usize>(p: Param<Tensor<D>>, data: TensorData) -> Param<Tensor<D>> {
+    p.map(|t| {
+        let grad = t.is_require_grad();
+        Tensor::from_data(data, &t.device()).set_require_grad(grad)
+    })
+}
+
 fn add_grad<const D: usize>(grads: &mut GradientsParams, other: &mut GradientsParams, id: ParamId) {
     match (grads.remove::<D>(id), other.remove::<D>(id)) {
         (Some(a), Some(b)) => grads.register(id, a + b),

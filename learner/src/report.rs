@@ -7,9 +7,19 @@ use serde::Serialize;
 use crate::agent::UpdateMetrics;
 use crate::config::Config;
 
+/// Whether a run ended with its budget spent or was stopped on request (a stopped run's
+/// evaluation fields are zero: it had no final evaluation; `--resume` continues it).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Status {
+    Done,
+    Interrupted,
+}
+
 /// The run's summary, written as `report.json`.
 #[derive(Debug, Clone, Serialize)]
 pub struct Report {
+    pub status: Status,
     pub task: String,
     pub preset: String,
     pub awet: bool,
@@ -38,6 +48,7 @@ impl Report {
     /// The run's identity and final evaluation; counts and times start at zero.
     pub fn from_eval(cfg: &Config, fin: &EvalReport) -> Self {
         Report {
+            status: Status::Done,
             task: cfg.task.to_string(),
             preset: format!("{:?}", cfg.preset).to_lowercase(),
             awet: cfg.awet.enabled,

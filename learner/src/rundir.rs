@@ -27,6 +27,15 @@ struct EvalLine<'a> {
     report: &'a EvalReport,
 }
 
+/// Where a run stands in its files, for a checkpoint.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, serde::Deserialize)]
+pub struct Position {
+    pub metrics_bytes: u64,
+    pub eval_bytes: u64,
+    pub wall_seconds: f64,
+    pub first_at_95: Option<usize>,
+}
+
 /// An open run directory; `start` is when the run began (its wall clock).
 #[derive(Debug)]
 pub struct RunDir {
@@ -43,7 +52,7 @@ impl RunDir {
     /// directory that already holds a run (any of [`RUN_FILES`]) is refused, never overwritten.
     pub fn create(cfg: &Config, path: &Path, start: Instant) -> Result<RunDir, TrainError> {
         let io = io_error(path);
-        if let Some(file) = RUN_FILES.iter().find(|f| path.join(f).exists()) {
+        if let Some(file) = RunDir::holds_run(path) {
             return Err(TrainError::RunDirTaken { path: path.to_owned(), file });
         }
         std::fs::create_dir_all(path).map_err(&io)?;
@@ -51,6 +60,57 @@ impl RunDir {
         let metrics = BufWriter::new(File::create(path.join("metrics.jsonl")).map_err(&io)?);
         let evals = BufWriter::new(File::create(path.join("eval.jsonl")).map_err(&io)?);
         Ok(RunDir { path: path.to_owned(), start, metrics, evals, first_at_95: None })
+    }
+
+    /// The first of [`RUN_FILES`] (or the checkpoints) that `path` holds: it holds a run.
+    pub fn holds_run(path: &Path) -> Option<&'static str> {
+        RUN_FILES.into_iter().chain(["checkpoints"]).find(|f| path.join(f).exists())
+    }
+
+    /// Removes what a run wrote into `path` (to start it over).
+    pub fn clear(path: &Path) -> Result<(), TrainError> {
+        for f in RUN_FILES {
+            match std::fs::remove_file(path.join(f)) {
+                Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(io_error(path)(e)),
+                _ => {}
+            }
+        }
+        match std::fs::remove_dir_all(crate::checkpoint::folder(path)) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(io_error(path)(e)),
+            _ => Ok(()),
+        }
+    }
+
+    /// Reopens the run in `path` where a checkpoint left it: `metrics.jsonl` and `eval.jsonl`
+    /// cut back to what they held then (the lines written after it are written again), the
+    /// wall clock going on from `at.wall_seconds`, `config.toml` rewritten with `cfg` (which may
+    /// differ from the run's in [`crate::config::RESUME_SAFE_FIELDS`]).
+    pub fn reopen(cfg: &Config, path: &Path, at: &Position) -> Result<RunDir, TrainError> {
+        let io = io_error(path);
+        std::fs::write(path.join("config.toml"), toml::to_string_pretty(cfg).unwrap_or_default()).map_err(&io)?;
+        let open = |name: &str, len: u64| -> Result<BufWriter<File>, TrainError> {
+            let f = std::fs::OpenOptions::new().write(true).open(path.join(name)).map_err(&io)?;
+            let have = f.metadata().map_err(&io)?.len();
+            if have < len {
+                return Err(TrainError::Resume(format!("{} holds {have} bytes, the checkpoint expects at least {len}", path.join(name).display())));
+            }
+            f.set_len(len).map_err(&io)?;
+            let mut f = f;
+            std::io::Seek::seek(&mut f, std::io::SeekFrom::End(0)).map_err(&io)?;
+            Ok(BufWriter::new(f))
+        };
+        let metrics = open("metrics.jsonl", at.metrics_bytes)?;
+        let evals = open("eval.jsonl", at.eval_bytes)?;
+        let _ = std::fs::remove_file(path.join("report.json"));
+        let start = Instant::now().checked_sub(std::time::Duration::from_secs_f64(at.wall_seconds)).unwrap_or_else(Instant::now);
+        Ok(RunDir { path: path.to_owned(), start, metrics, evals, first_at_95: at.first_at_95 })
+    }
+
+    /// Flushes both files and says where the run stands in them, for a checkpoint.
+    pub fn position(&mut self) -> Result<Position, TrainError> {
+        self.flush()?;
+        let len = |name: &str| std::fs::metadata(self.path.join(name)).map(|m| m.len()).map_err(io_error(&self.path));
+        Ok(Position { metrics_bytes: len("metrics.jsonl")?, eval_bytes: len("eval.jsonl")?, wall_seconds: self.elapsed(), first_at_95: self.first_at_95 })
     }
 
     pub fn path(&self) -> &Path {

@@ -12,28 +12,32 @@
 //!
 //! The run directory holds `config.toml` (the config used), `metrics.jsonl` (one line per
 //! episode), `eval.jsonl` (one line per evaluation), `policy.npz` (the final policy, readable by
-//! `awet eval --policy`) and `report.json`.
+//! `awet eval --policy`), `report.json`, and `checkpoints/`: one after the offline stage, one
+//! every `checkpoint.every` kept episodes and one on a requested stop, each the whole state of
+//! the loop below (see [`Resumable`]). A run resumed from one goes on bit for bit as if it had
+//! not stopped.
 
 use std::path::Path;
 use std::time::Instant;
 
-use awet_common::eval::evaluate;
+use awet_common::eval::{evaluate, EvalReport};
 use awet_common::policy::{episode_seed, SeedStream};
 use awet_common::rollout::{roll_out, Episode, RolloutScratch, RolloutSpec};
 use awet_common::shutdown::Shutdown;
 use awet_common::tasks::{AnyEnv, Env};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use serde::Serialize;
-use tracing::{info, info_span};
+use serde::{Deserialize, Serialize};
+use tracing::{info, info_span, warn};
 
-use crate::agent::Agent;
-use crate::buffer::{AgentBuffer, Batch};
+use crate::agent::{Agent, AgentState, RngState};
+use crate::buffer::{AgentBuffer, Batch, ExpertBuffer, RingState};
+use crate::checkpoint::{self, Checkpoint, Tensors};
 use crate::config::{Config, TimeLimit};
 use crate::error::TrainError;
 use crate::offline::{early_termination, offline_stage, Offline};
-use crate::report::{Means, Report, Summary};
-use crate::rundir::RunDir;
+use crate::report::{Means, Report, Status, Summary};
+use crate::rundir::{Position, RunDir};
 
 /// One line of `metrics.jsonl`.
 #[derive(Debug, Serialize)]
@@ -53,49 +57,136 @@ struct EpisodeLine {
     wall_seconds: f64,
 }
 
-/// Runs one training run into `run_dir`, logging its progress (`tracing`). A requested
-/// `shutdown` stops it between episodes (or at the next gradient step of the offline stage):
-/// the episodes so far stay in `metrics.jsonl`, the policy is written, and the run ends with
-/// [`TrainError::Stopped`], without the final evaluation.
-pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown) -> Result<Report, TrainError> {
+/// The loop's counters.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
+struct Progress {
+    kept: usize,
+    discarded: usize,
+    failed: usize,
+    attempt: usize,
+}
+
+/// What a trainer checkpoint holds besides its tensors (the agent's, `d_a/*`, `d_e/*`).
+#[derive(Debug, Serialize, Deserialize)]
+struct Resumable {
+    /// The config the run was started (or last resumed) with, as TOML.
+    config: String,
+    progress: Progress,
+    position: Position,
+    rng: RngState,
+    agent: AgentState,
+    d_a: RingState,
+    expert: bool,
+    s_th: Option<f64>,
+    offline_seconds: f64,
+}
+
+/// Where a run starts: a fresh run directory, or the newest valid checkpoint in it.
+fn start(cfg: &Config, run_dir: &Path, resume: bool, agent: &mut Agent, rng: &mut ChaCha8Rng, d_a: &mut AgentBuffer, shutdown: &Shutdown) -> Result<(RunDir, Offline, Progress), TrainError> {
+    if resume {
+        let report = std::fs::read_to_string(run_dir.join("report.json")).ok().and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());
+        if report.is_some_and(|r| r["status"] == "done") {
+            return Err(TrainError::Resume(format!("{} holds a finished run (report.json)", run_dir.display())));
+        }
+        let (found, skipped) = checkpoint::newest(&checkpoint::folder(run_dir));
+        for e in &skipped {
+            warn!("skipped: {e}");
+        }
+        if let Some((path, c)) = found {
+            let r: Resumable = serde_json::from_value(c.state).map_err(|e| TrainError::Resume(format!("{}: {e}", path.display())))?;
+            let old: Config = toml::from_str(&r.config).map_err(|e| TrainError::Resume(format!("{}: its config: {e}", path.display())))?;
+            let changed = cfg.unsafe_changes(&old);
+            if !changed.is_empty() {
+                return Err(TrainError::ConfigChanged(changed));
+            }
+            agent.load_state(&c.tensors, &r.agent)?;
+            *rng = r.rng.restore("rng")?;
+            d_a.load(&c.tensors, r.d_a)?;
+            let expert = r.expert.then(|| ExpertBuffer::load(&c.tensors, d_a.obs_dim(), d_a.act_dim())).transpose()?;
+            let out = RunDir::reopen(cfg, run_dir, &r.position)?;
+            info!("resumed from {}: {} episodes kept, {} updates", path.display(), r.progress.kept, agent.updates());
+            return Ok((out, Offline { expert, threshold: r.s_th, seconds: r.offline_seconds }, r.progress));
+        }
+        if !skipped.is_empty() || RunDir::holds_run(run_dir).is_some() {
+            // Stopped before its first checkpoint (in the offline stage): it starts over.
+            warn!("{}: no valid checkpoint, the run starts over", run_dir.display());
+            RunDir::clear(run_dir)?;
+        }
+    }
     let mut out = RunDir::create(cfg, run_dir, Instant::now())?;
+    let offline = info_span!("offline").in_scope(|| offline_stage(cfg, agent, rng, shutdown, &mut |_| {}))?;
+    if offline.expert.is_some() {
+        // Where the offline stage leaves the policy: the learning curve's first point.
+        let report = evaluate(&mut AnyEnv::new(cfg.task)?, &mut agent.policy(), cfg.eval.episodes, cfg.seed);
+        out.eval_line(0, agent.updates(), &report)?;
+        info!("after the offline stage: eval success {:.0}%, return {:.2}", 100.0 * report.success_rate, report.mean_return);
+    }
+    Ok((out, offline, Progress::default()))
+}
+
+/// The loop's whole state, as a checkpoint.
+fn snapshot(cfg: &Config, out: &mut RunDir, offline: &Offline, progress: Progress, rng: &ChaCha8Rng, agent: &Agent, d_a: &AgentBuffer) -> Result<Checkpoint, TrainError> {
+    let mut tensors = Tensors::default();
+    let agent_state = agent.save_state(&mut tensors)?;
+    let ring = d_a.save(&mut tensors);
+    if let Some(d_e) = &offline.expert {
+        d_e.save(&mut tensors);
+    }
+    let r = Resumable {
+        config: toml::to_string_pretty(cfg).unwrap_or_default(),
+        progress,
+        position: out.position()?,
+        rng: RngState::of(rng),
+        agent: agent_state,
+        d_a: ring,
+        expert: offline.expert.is_some(),
+        s_th: offline.threshold,
+        offline_seconds: offline.seconds,
+    };
+    let state = serde_json::to_value(&r).map_err(|e| TrainError::Resume(format!("checkpoint state: {e}")))?;
+    Ok(Checkpoint { tensors, state })
+}
+
+/// Runs one training run into `run_dir` (continuing it from its newest checkpoint if `resume`),
+/// logging its progress (`tracing`). A requested `shutdown` stops it between episodes (or at
+/// the next gradient step of the offline stage): a checkpoint and the policy so far are
+/// written, `report.json` says `"status": "interrupted"`, and the run ends with
+/// [`TrainError::Stopped`], without the final evaluation.
+pub fn run(cfg: &Config, run_dir: &Path, resume: bool, shutdown: &Shutdown) -> Result<Report, TrainError> {
     let mut env = AnyEnv::new(cfg.task)?;
     let mut eval_env = AnyEnv::new(cfg.task)?;
     let spec = env.spec().clone();
     let (obs_dim, act_dim) = (spec.obs_dim, spec.act_dim());
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let mut agent = Agent::new(cfg, obs_dim, act_dim);
+    let mut d_a = AgentBuffer::new(obs_dim, act_dim, cfg.online.buffer_size);
     let t = cfg.online.episode_steps;
-
-    let Offline { expert, threshold, seconds: offline_seconds } = info_span!("offline").in_scope(|| offline_stage(cfg, &mut agent, &mut rng, shutdown, &mut |_| {}))?;
+    let (mut out, offline, mut p) = start(cfg, run_dir, resume, &mut agent, &mut rng, &mut d_a, shutdown)?;
+    let writer = checkpoint::Writer::new(checkpoint::folder(run_dir));
+    if p.attempt == 0 {
+        writer.submit(snapshot(cfg, &mut out, &offline, p, &rng, &agent, &d_a)?, 0);
+    }
+    let expert = offline.expert.as_ref();
+    let threshold = offline.threshold;
     let _online = info_span!("online").entered();
     let spec = RolloutSpec {
         episode_steps: t,
         exploration_sigma: cfg.online.exploration_sigma,
-        early_termination: early_termination(cfg, expert.as_ref(), threshold, obs_dim),
+        early_termination: early_termination(cfg, expert, threshold, obs_dim),
     };
 
     // Online stage.
-    let mut d_a = AgentBuffer::new(obs_dim, act_dim, cfg.online.buffer_size);
     let (mut batch_a, mut batch_e) = (Batch::default(), Batch::default());
     let mut scratch = RolloutScratch::default();
     let mut episode = Episode::default();
-    let (mut kept, mut discarded, mut failed) = (0usize, 0usize, 0usize);
-    if expert.is_some() {
-        // Where the offline stage leaves the policy: the learning curve's first point.
-        let report = evaluate(&mut eval_env, &mut agent.policy(), cfg.eval.episodes, cfg.seed);
-        out.eval_line(0, agent.updates(), &report)?;
-        info!("after the offline stage: eval success {:.0}%, return {:.2}", 100.0 * report.success_rate, report.mean_return);
-    }
     let max_attempts = cfg.online.max_attempts();
-    let mut attempt = 0;
-    while kept < cfg.online.episodes && attempt < max_attempts && !shutdown.is_triggered() {
-        let seed = episode_seed(cfg.seed, SeedStream::Train, attempt as u64);
-        attempt += 1;
+    while p.kept < cfg.online.episodes && p.attempt < max_attempts && !shutdown.is_triggered() {
+        let seed = episode_seed(cfg.seed, SeedStream::Train, p.attempt as u64);
+        p.attempt += 1;
         roll_out(&mut env, &mut agent.policy(), &spec, seed, &mut rng, &mut scratch, &mut episode)?;
         let (keep, error) = (episode.kept, episode.failed);
         let mut line = EpisodeLine {
-            attempt,
+            attempt: p.attempt,
             kept_index: None,
             kept: keep && !error,
             failed: error,
@@ -107,17 +198,17 @@ pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown) -> Result<Report, 
             wall_seconds: 0.0,
         };
         if error {
-            failed += 1;
+            p.failed += 1;
         } else if !keep {
-            discarded += 1;
+            p.discarded += 1;
         } else {
             d_a.push_episode(&episode, cfg.online.time_limit == TimeLimit::Terminal);
-            kept += 1;
-            line.kept_index = Some(kept);
+            p.kept += 1;
+            line.kept_index = Some(p.kept);
             let n_updates = (episode.steps as f64 * cfg.online.updates_per_step).round() as usize;
             let mut sum = Summary::default();
             for _ in 0..n_updates {
-                agent.sample(&mut rng, &d_a, expert.as_ref(), &mut batch_a, &mut batch_e);
+                agent.sample(&mut rng, &d_a, expert, &mut batch_a, &mut batch_e);
                 sum.add(&agent.update(&batch_a, &batch_e));
             }
             line.means = sum.means();
@@ -126,37 +217,39 @@ pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown) -> Result<Report, 
         line.wall_seconds = out.elapsed();
         out.metric(&line)?;
 
+        let kept = p.kept;
         if line.kept && (kept % cfg.eval.every == 0) && kept < cfg.online.episodes {
             let report = evaluate(&mut eval_env, &mut agent.policy(), cfg.eval.episodes, cfg.seed);
             out.eval(kept, agent.updates(), &report)?;
             info!(
-                "episode {kept}/{} ({discarded} discarded): eval success {:.0}%, return {:.2}, {:.0} s",
+                "episode {kept}/{} ({} discarded): eval success {:.0}%, return {:.2}, {:.0} s",
                 cfg.online.episodes,
+                p.discarded,
                 100.0 * report.success_rate,
                 report.mean_return,
                 out.elapsed()
             );
         }
+        if line.kept && kept % cfg.checkpoint.every == 0 && kept < cfg.online.episodes {
+            writer.submit(snapshot(cfg, &mut out, &offline, p, &rng, &agent, &d_a)?, kept as u64);
+        }
     }
 
     let mut policy = agent.policy();
     out.save_policy(&policy)?;
+    let Progress { kept, discarded, failed, .. } = p;
+    let counts = |r: Report| Report { episodes: kept, discarded, failed, updates: agent.updates(), s_th: threshold, offline_seconds: offline.seconds, ..r };
     if shutdown.is_triggered() {
-        out.flush()?;
-        info!("stopped on request: {kept} episodes kept, {discarded} discarded; policy written, no final evaluation; run directory {}", run_dir.display());
+        writer.submit(snapshot(cfg, &mut out, &offline, p, &rng, &agent, &d_a)?, kept as u64);
+        writer.finish();
+        out.finish(counts(Report { status: Status::Interrupted, ..Report::from_eval(cfg, &EvalReport::default()) }))?;
+        info!("stopped on request: {kept} episodes kept, {discarded} discarded; checkpoint and policy written, no final evaluation; run directory {}", run_dir.display());
         return Err(TrainError::Stopped { kept: kept as u64 });
     }
+    writer.finish();
     let fin = evaluate(&mut eval_env, &mut policy, cfg.eval.episodes, cfg.seed);
     out.eval(kept, agent.updates(), &fin)?;
-    let report = out.finish(Report {
-        episodes: kept,
-        discarded,
-        failed,
-        updates: agent.updates(),
-        s_th: threshold,
-        offline_seconds,
-        ..Report::from_eval(cfg, &fin)
-    })?;
+    let report = out.finish(counts(Report::from_eval(cfg, &fin)))?;
     info!(
         "done: {kept} episodes kept, {discarded} discarded; success {:.0}%, return {:.2}; {:.0} s; run directory {}",
         100.0 * report.success_rate,

@@ -68,3 +68,33 @@ pub fn python_json(script: &str, request: &serde_json::Value) -> serde_json::Val
     assert!(out.status.success(), "{script} failed");
     serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("{script} output is not JSON: {e}"))
 }
+
+/// A fingerprint of a single-process run's output: `metrics.jsonl` and `eval.jsonl` without
+/// their wall times, and the arrays of `policy.npz`. Two runs with the same fingerprint computed
+/// the same thing bit for bit.
+pub fn fingerprint_run(run: &Path) -> String {
+    use sha2::{Digest, Sha256};
+    /// Removes the wall-clock fields, the only ones allowed to differ between runs.
+    fn strip_times(v: &mut serde_json::Value) {
+        if let Some(map) = v.as_object_mut() {
+            map.retain(|k, _| !k.contains("seconds"));
+            map.values_mut().for_each(strip_times);
+        }
+    }
+    let mut h = Sha256::new();
+    for file in ["metrics.jsonl", "eval.jsonl"] {
+        let text = std::fs::read_to_string(run.join(file)).unwrap_or_else(|e| panic!("{file}: {e}"));
+        for line in text.lines() {
+            let mut v: serde_json::Value = serde_json::from_str(line).expect("a JSON line");
+            strip_times(&mut v);
+            h.update(v.to_string().as_bytes());
+            h.update(b"\n");
+        }
+    }
+    let npz = std::fs::File::open(run.join("policy.npz")).expect("policy.npz");
+    for (name, array) in awet_common::npy::read_npz(npz, 1 << 30).expect("policy.npz is an npz") {
+        h.update(name.as_bytes());
+        h.update(array.expect("a readable array").to_npy());
+    }
+    format!("{:x}", h.finalize())
+}

@@ -20,7 +20,7 @@ fn awet_learns_pendulum_in_50_episodes() {
     .into();
     let cfg = Config::load(&repo_root().join("deploy/configs/pendulum.toml"), &overrides).expect("config");
     let run = dir.path().join("run");
-    let report = trainer::run(&cfg, &run, &awet_common::shutdown::Shutdown::new()).expect("training run");
+    let report = trainer::run(&cfg, &run, false, &awet_common::shutdown::Shutdown::new()).expect("training run");
     assert!(demos.exists(), "the missing demos were recorded");
     for f in ["config.toml", "metrics.jsonl", "eval.jsonl", "policy.npz", "report.json"] {
         assert!(run.join(f).exists(), "{f} missing");

@@ -14,7 +14,6 @@ use std::path::Path;
 use awet_learner::config::Config;
 use awet_learner::trainer;
 use awet_tests::repo_root;
-use sha2::{Digest, Sha256};
 
 const GOLDEN: &str = "tests/golden/trainer-fingerprints.json";
 
@@ -44,31 +43,8 @@ fn fingerprint(task: &str, demos: &Path) -> String {
     ];
     let cfg = Config::load(&repo_root().join(format!("deploy/configs/{task}.toml")), &overrides).expect("config");
     let run = dir.path().join("run");
-    trainer::run(&cfg, &run, &awet_common::shutdown::Shutdown::new()).expect("training run");
-    let mut h = Sha256::new();
-    for file in ["metrics.jsonl", "eval.jsonl"] {
-        let text = std::fs::read_to_string(run.join(file)).unwrap_or_else(|e| panic!("{file}: {e}"));
-        for line in text.lines() {
-            let mut v: serde_json::Value = serde_json::from_str(line).expect("a JSON line");
-            strip_times(&mut v);
-            h.update(v.to_string().as_bytes());
-            h.update(b"\n");
-        }
-    }
-    let npz = std::fs::File::open(run.join("policy.npz")).expect("policy.npz");
-    for (name, array) in awet_common::npy::read_npz(npz, 1 << 30).expect("policy.npz is an npz") {
-        h.update(name.as_bytes());
-        h.update(array.expect("a readable array").to_npy());
-    }
-    format!("{:x}", h.finalize())
-}
-
-/// Removes the wall-clock fields, the only ones allowed to differ between runs.
-fn strip_times(v: &mut serde_json::Value) {
-    if let Some(map) = v.as_object_mut() {
-        map.retain(|k, _| !k.contains("seconds"));
-        map.values_mut().for_each(strip_times);
-    }
+    trainer::run(&cfg, &run, false, &awet_common::shutdown::Shutdown::new()).expect("training run");
+    awet_tests::fingerprint_run(&run)
 }
 
 #[test]

@@ -18,6 +18,7 @@
 mod losses;
 mod offline;
 mod scale;
+mod state;
 mod threads;
 mod update;
 
@@ -41,6 +42,7 @@ use crate::adam::ScalarAdam;
 
 use losses::{actor_loss_share, actor_share_grads, q_min, ActorRows, CriticInputs, PolicyActions};
 pub use scale::InputScale;
+pub use state::{AgentState, RngState};
 pub use threads::set_update_threads;
 use threads::{both, update_threads};
 

@@ -1,5 +1,5 @@
-//! `learner --config FILE [--run-dir DIR] [--listen ADDR] [--set key=value]... [--update-threads N]
-//! [--print-config]`: the single-process trainer (config `[actors] local = 1`) or the
+//! `learner --config FILE [--run-dir DIR] [--resume] [--listen ADDR] [--set key=value]...
+//! [--update-threads N] [--print-config]`: the single-process trainer (config `[actors] local = 1`) or the
 //! distributed service that actor processes join (`local = 0`). Thin: parse, load and validate
 //! the config, run, map the error to an exit code (64 for bad usage or config).
 
@@ -34,6 +34,10 @@ struct Cli {
     /// side. The results are the same either way.
     #[arg(long, value_parser = clap::value_parser!(u8).range(1..=2))]
     update_threads: Option<u8>,
+    /// Continue the run in --run-dir from its newest valid checkpoint (a torn or invalid one is
+    /// reported and skipped); without it, a run directory that holds a run is refused.
+    #[arg(long)]
+    resume: bool,
     /// Print the config as resolved (file, overrides, defaults) and exit, without running.
     #[arg(long)]
     print_config: bool,
@@ -78,12 +82,16 @@ fn main() -> ExitCode {
     };
     let _run = tracing::info_span!("run", task = %cfg.task, seed = cfg.seed).entered();
     let result = match cfg.mode() {
-        LearnerMode::InProcess => trainer::run(&cfg, &run_dir, &shutdown),
+        LearnerMode::InProcess => trainer::run(&cfg, &run_dir, cli.resume, &shutdown),
+        LearnerMode::Service if cli.resume => {
+            tracing::error!("--resume is built for the single-process trainer only (actors.local = 1); the service does not write checkpoints yet");
+            return ExitCode::from(64);
+        }
         LearnerMode::Service => service::run(&cfg, &run_dir, &shutdown),
     };
     match result {
         Ok(_) | Err(TrainError::Stopped { .. }) => ExitCode::SUCCESS,
-        Err(e @ TrainError::RunDirTaken { .. }) => {
+        Err(e @ (TrainError::RunDirTaken { .. } | TrainError::ConfigChanged(_))) => {
             tracing::error!("{e}");
             ExitCode::from(64)
         }

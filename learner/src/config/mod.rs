@@ -66,7 +66,36 @@ pub struct Config {
     pub eval: EvalConfig,
     pub actors: ActorsConfig,
     pub service: ServiceConfig,
+    /// Optional in the file; left out of the printed config (and so of every run's hash) while
+    /// it holds the defaults.
+    #[serde(default, skip_serializing_if = "CheckpointConfig::is_default")]
+    pub checkpoint: CheckpointConfig,
 }
+
+/// How often the learner writes a checkpoint (`checkpoints/` in the run directory).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CheckpointConfig {
+    /// Kept episodes between checkpoints (one is also written at the end of the offline stage
+    /// and on a requested stop).
+    pub every: usize,
+}
+
+impl Default for CheckpointConfig {
+    fn default() -> Self {
+        CheckpointConfig { every: 50 }
+    }
+}
+
+impl CheckpointConfig {
+    fn is_default(&self) -> bool {
+        *self == CheckpointConfig::default()
+    }
+}
+
+/// The fields a resumed run may change from its checkpoint's config: none of them changes what
+/// the run computes up to the checkpoint.
+pub const RESUME_SAFE_FIELDS: [&str; 5] = ["online.episodes", "eval.every", "eval.episodes", "service.listen", "checkpoint.every"];
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -274,6 +303,12 @@ impl Config {
         let err = |problem: String| ConfigError { path: path.to_owned(), problem };
         let text = std::fs::read_to_string(path).map_err(|e| err(format!("cannot read: {e}")))?;
         let mut value: toml::Table = text.parse().map_err(|e| err(format!("not valid TOML: {e}")))?;
+        // Sections a file may leave out get their defaults first, so overrides can name them.
+        if !value.contains_key("checkpoint")
+            && let Ok(defaults) = toml::Value::try_from(CheckpointConfig::default())
+        {
+            value.insert("checkpoint".into(), defaults);
+        }
         for o in overrides {
             apply_override(&mut value, o).map_err(err)?;
         }
@@ -282,6 +317,33 @@ impl Config {
             .map_err(|e: toml::de::Error| err(e.to_string().trim().to_owned()))?;
         config.validate().map_err(err)?;
         Ok(config)
+    }
+
+    /// The dotted fields where `self` differs from `other`, except [`RESUME_SAFE_FIELDS`].
+    pub fn unsafe_changes(&self, other: &Config) -> Vec<String> {
+        fn flatten(prefix: &str, v: &toml::Value, out: &mut std::collections::BTreeMap<String, toml::Value>) {
+            match v {
+                toml::Value::Table(t) => {
+                    for (k, v) in t {
+                        flatten(&if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") }, v, out);
+                    }
+                }
+                v => {
+                    out.insert(prefix.to_owned(), v.clone());
+                }
+            }
+        }
+        let fields = |c: &Config| {
+            let mut out = std::collections::BTreeMap::new();
+            // `checkpoint` is serialized only when it differs from the default.
+            if let Ok(v) = toml::Value::try_from(Config { checkpoint: CheckpointConfig { every: 0 }, ..c.clone() }) {
+                flatten("", &v, &mut out);
+            }
+            out
+        };
+        let (a, b) = (fields(self), fields(other));
+        let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
+        keys.into_iter().filter(|k| a.get(*k) != b.get(*k) && !RESUME_SAFE_FIELDS.contains(&k.as_str())).cloned().collect()
     }
 
     /// How the learner runs, as `actors.local` says.
@@ -307,6 +369,7 @@ impl Config {
         check(o.lambda1 >= 0.0, "offline.lambda1", ">= 0", o.lambda1)?;
         check(o.lambda2 >= 0.0, "offline.lambda2", ">= 0", o.lambda2)?;
         check(on.episodes > 0, "online.episodes", "positive", on.episodes)?;
+        check(self.checkpoint.every > 0, "checkpoint.every", "positive", self.checkpoint.every)?;
         check(on.episode_steps >= 2 && on.episode_steps % 2 == 0, "online.episode_steps", "an even number >= 2", on.episode_steps)?;
         check(on.buffer_size > 0, "online.buffer_size", "positive", on.buffer_size)?;
         check(on.batch_size > 0 && on.batch_size <= on.buffer_size, "online.batch_size", "between 1 and online.buffer_size", on.batch_size)?;

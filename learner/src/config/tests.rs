@@ -86,3 +86,26 @@ fn unknown_fields_are_refused() {
     let e = Config::load(f.path(), &[]).err().map(|e| e.to_string()).unwrap_or_default();
     assert!(e.contains("unknown field `every_n`"), "{e}");
 }
+
+/// `[checkpoint]` may be left out (its defaults, not printed) or set; `every` must be positive.
+#[test]
+fn the_checkpoint_section_is_optional() {
+    let c = load_with(&[]).expect("valid");
+    assert_eq!(c.checkpoint.every, 50);
+    assert!(!toml::to_string_pretty(&c).unwrap_or_default().contains("checkpoint"), "the default is printed");
+    let c = load_with(&["checkpoint.every=7"]).expect("valid");
+    assert_eq!(c.checkpoint.every, 7);
+    assert!(toml::to_string_pretty(&c).unwrap_or_default().contains("[checkpoint]"));
+    let e = load_with(&["checkpoint.every=0"]).err().unwrap_or_default();
+    assert!(e.contains("checkpoint.every must be positive"), "{e}");
+}
+
+/// A resumed run may change only the safe fields; the others are named.
+#[test]
+fn unsafe_changes_are_named() {
+    let base = load_with(&[]).expect("valid");
+    let safe = load_with(&["online.episodes=3000", "eval.every=5", "eval.episodes=20", "service.listen=\"0.0.0.0:1\"", "checkpoint.every=9"]).expect("valid");
+    assert_eq!(safe.unsafe_changes(&base), Vec::<String>::new());
+    let changed = load_with(&["online.gamma=0.9", "network.hidden=[64, 64]", "seed=3"]).expect("valid");
+    assert_eq!(changed.unsafe_changes(&base), ["network.hidden", "online.gamma", "seed"]);
+}

@@ -1,0 +1,171 @@
+//! Checkpoints and `--resume` of the single-process trainer, with real learner processes on a
+//! 20-episode Reacher run (a checkpoint every 3 kept episodes):
+//! - killed with SIGKILL twice, each time at a random moment between checkpoints, and resumed
+//!   each time (the second time with its newest checkpoint torn): it ends bit for bit where the
+//!   uninterrupted run ends;
+//! - stopped with SIGTERM: it exits 0 with a checkpoint, the policy so far and
+//!   `"status": "interrupted"`; a resume with a changed config is refused naming the field, and
+//!   one with a safe change goes on and ends bit for bit as the uninterrupted run;
+//! - a run directory that holds a run is refused without `--resume`, naming the flag.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+use awet_learner::checkpoint;
+use awet_tests::procs::{bin, read_json, Proc};
+use awet_tests::{fingerprint_run, repo_root};
+use rand::{Rng, SeedableRng};
+
+const RUN: [&str; 4] = ["online.episodes=20", "eval.every=10", "eval.episodes=10", "checkpoint.every=3"];
+
+/// A folder of this test binary's own under the target directory.
+fn scratch(name: &str) -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("resume").join(name);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("scratch folder");
+    dir
+}
+
+fn learner(run_dir: &Path, demos: &Path, resume: bool, extra: &[&str]) -> Proc {
+    let root = repo_root();
+    let mut cmd = Command::new(bin("learner"));
+    cmd.current_dir(&root).arg("--config").arg(root.join("deploy/configs/reacher.toml")).arg("--run-dir").arg(run_dir);
+    for o in RUN.iter().chain(extra) {
+        cmd.arg("--set").arg(o);
+    }
+    cmd.arg("--set").arg(format!("demos.path=\"{}\"", demos.display()));
+    if resume {
+        cmd.arg("--resume");
+    }
+    Proc::spawn("learner", cmd)
+}
+
+/// The demonstrations (recorded by the first run) and the uninterrupted run's fingerprint.
+fn reference() -> &'static (PathBuf, String) {
+    static REFERENCE: OnceLock<(PathBuf, String)> = OnceLock::new();
+    REFERENCE.get_or_init(|| {
+        let dir = scratch("reference");
+        let demos = dir.join("reacher.npz");
+        let run = dir.join("run");
+        let (ok, _) = learner(&run, &demos, false, &[]).finish(Duration::from_secs(600));
+        assert!(ok, "the uninterrupted run failed");
+        (demos, fingerprint_run(&run))
+    })
+}
+
+/// The newest checkpoint's number in `run`.
+fn newest(run: &Path) -> Option<u64> {
+    checkpoint::list(&checkpoint::folder(run)).last().map(|(k, _)| *k)
+}
+
+/// Waits until `run` has a checkpoint numbered `at_least` or more, then a random moment of up to
+/// 1.5 s more (somewhere between two checkpoints); false if `p` ended first.
+fn wait_then_pause(p: &mut Proc, run: &Path, at_least: u64, rng: &mut impl Rng) -> bool {
+    let t0 = Instant::now();
+    while newest(run).is_none_or(|k| k < at_least) {
+        if p.child.try_wait().expect("wait").is_some() {
+            return false;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(300), "no checkpoint {at_least} within 300 s:\n{}", p.log());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(rng.random_range(0..1500)));
+    p.child.try_wait().expect("wait").is_none()
+}
+
+fn rng() -> rand_chacha::ChaCha8Rng {
+    let seed = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
+    eprintln!("kill moments drawn from seed {seed}");
+    rand_chacha::ChaCha8Rng::seed_from_u64(seed)
+}
+
+#[test]
+fn a_run_killed_twice_and_resumed_ends_bit_for_bit_as_the_uninterrupted_run() {
+    let (demos, want) = reference();
+    let dir = scratch("killed");
+    let run = dir.join("run");
+    let mut rng = rng();
+    let mut p = learner(&run, demos, false, &[]);
+    // First kill: past checkpoint 3. Second: past the checkpoint after the one resumed from,
+    // with the newest checkpoint then torn (its last bytes cut), so the one before it is used.
+    for k in 0..2 {
+        let at_least = newest(&run).map_or(3, |n| n + 3);
+        if wait_then_pause(&mut p, &run, at_least, &mut rng) {
+            let before = newest(&run);
+            p.kill();
+            eprintln!("killed after checkpoint {before:?}");
+            if k == 1 {
+                let (_, path) = checkpoint::list(&checkpoint::folder(&run)).pop().expect("a checkpoint");
+                let len = std::fs::metadata(&path).expect("checkpoint").len();
+                std::fs::File::options().write(true).open(&path).and_then(|f| f.set_len(len / 2)).expect("tear the checkpoint");
+            }
+        } else {
+            panic!("the run ended (or failed) before kill {}:\n{}", k + 1, p.log());
+        }
+        p = learner(&run, demos, true, &[]);
+        p.wait_for_line("resumed from", Duration::from_secs(120));
+        if k == 1 {
+            let line = p.wait_for_line("skipped", Duration::from_secs(5));
+            assert!(line.contains("checkpoint-") && (line.contains("not a readable") || line.contains("checksum")), "{line}");
+        }
+    }
+    let (ok, _) = p.finish(Duration::from_secs(600));
+    assert!(ok, "the resumed run failed");
+    assert_eq!(read_json(&run.join("report.json"))["status"], "done");
+    assert_eq!(&fingerprint_run(&run), want, "the resumed run's output differs from the uninterrupted run's");
+}
+
+#[test]
+fn sigterm_writes_a_checkpoint_and_the_resumed_run_ends_bit_for_bit() {
+    let (demos, want) = reference();
+    let dir = scratch("sigterm");
+    let run = dir.join("run");
+    let mut rng = rng();
+    let mut p = learner(&run, demos, false, &[]);
+    assert!(wait_then_pause(&mut p, &run, 3, &mut rng), "the run ended before the signal");
+    p.signal("TERM");
+    let t0 = Instant::now();
+    let (ok, _) = p.finish(Duration::from_secs(10));
+    assert!(ok, "SIGTERM: the learner did not exit 0");
+    eprintln!("stopped in {:.2} s", t0.elapsed().as_secs_f64());
+    let report = read_json(&run.join("report.json"));
+    assert_eq!(report["status"], "interrupted");
+    assert!(run.join("policy.npz").exists(), "no policy after SIGTERM");
+    let stopped_at = newest(&run).expect("a checkpoint on SIGTERM");
+    assert_eq!(stopped_at, report["episodes"].as_u64().expect("episodes"), "the last checkpoint is not where the run stopped");
+
+    // A changed config is refused, naming the field, and changes nothing.
+    let metrics = std::fs::read(run.join("metrics.jsonl")).expect("metrics");
+    let refused = learner(&run, demos, true, &["online.gamma=0.9"]);
+    let status = wait_exit(refused);
+    assert_eq!(status.0, Some(64), "a changed config: {}", status.1);
+    assert!(status.1.contains("online.gamma") && status.1.contains("cannot resume"), "{}", status.1);
+    assert_eq!(std::fs::read(run.join("metrics.jsonl")).expect("metrics"), metrics, "the refusal touched the run");
+
+    // Without --resume the directory is refused, naming the flag.
+    let (code, log) = wait_exit(learner(&run, demos, false, &[]));
+    assert_eq!(code, Some(64), "{log}");
+    assert!(log.contains("--resume") && log.contains("holds a run"), "{log}");
+
+    // A safe change (the evaluation's size here, set back to the same) and the run goes on.
+    let p = learner(&run, demos, true, &["eval.episodes=10"]);
+    let (ok, _) = p.finish(Duration::from_secs(600));
+    assert!(ok, "the resumed run failed");
+    assert_eq!(read_json(&run.join("report.json"))["status"], "done");
+    assert_eq!(&fingerprint_run(&run), want, "the resumed run's output differs from the uninterrupted run's");
+}
+
+/// Waits (at most 120 s) for `p` to exit; its exit code and log.
+fn wait_exit(mut p: Proc) -> (Option<i32>, String) {
+    let t0 = Instant::now();
+    loop {
+        if let Some(s) = p.child.try_wait().expect("wait") {
+            std::thread::sleep(Duration::from_millis(100));
+            return (s.code(), p.log());
+        }
+        assert!(t0.elapsed() < Duration::from_secs(120), "still running after 120 s:\n{}", p.log());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
