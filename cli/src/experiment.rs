@@ -185,17 +185,30 @@ fn machine() -> String {
 
 /// Runs one learner into `run_dir`; its log goes to `run_dir/learner.log`.
 fn execute(run: &Run, hash: &str, run_dir: &Path, update_threads: usize) -> anyhow::Result<Record> {
-    // Not in the ledger, so what its directory holds is an unfinished try of this same run
-    // (the plan was stopped): it starts over. The learner itself never overwrites a run.
-    if run_dir.exists() {
-        println!("restart {hash} {}: its directory held an unfinished try", run.name);
-        std::fs::remove_dir_all(run_dir).with_context(|| format!("clearing the unfinished run directory {}", run_dir.display()))?;
-    }
-    std::fs::create_dir_all(run_dir).with_context(|| format!("run directory {}", run_dir.display()))?;
-    let log = std::fs::File::create(run_dir.join("learner.log")).context("learner.log")?;
-    let status = learner_cmd(run).arg("--run-dir").arg(run_dir).arg("--update-threads").arg(update_threads.to_string()).stdout(Stdio::null()).stderr(log).status().context("starting the learner")?;
-    if !status.success() {
-        return Err(anyhow!("the learner failed ({status}); see {}", run_dir.join("learner.log").display()));
+    // Not in the ledger, so what its directory holds is an unfinished try of this same run (the
+    // plan was stopped): the learner resumes it from its newest checkpoint (or starts it over
+    // where it has none). A try that finished but missed its ledger line is read as it is.
+    // (A report without a status is an older learner's, written only when a run was done.)
+    let status = |d: &Path| std::fs::read_to_string(d.join("report.json")).ok().and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok()).map(|r| r["status"].as_str().unwrap_or("done").to_owned());
+    let resume = run_dir.exists();
+    if status(run_dir).as_deref() != Some("done") {
+        if resume {
+            println!("resume {hash} {}: its directory holds an unfinished try", run.name);
+        }
+        std::fs::create_dir_all(run_dir).with_context(|| format!("run directory {}", run_dir.display()))?;
+        let log = std::fs::OpenOptions::new().create(true).append(true).open(run_dir.join("learner.log")).context("learner.log")?;
+        let mut cmd = learner_cmd(run);
+        cmd.arg("--run-dir").arg(run_dir).arg("--update-threads").arg(update_threads.to_string());
+        if resume {
+            cmd.arg("--resume");
+        }
+        let exit = cmd.stdout(Stdio::null()).stderr(log).status().context("starting the learner")?;
+        if !exit.success() {
+            return Err(anyhow!("the learner failed ({exit}); see {}", run_dir.join("learner.log").display()));
+        }
+        if status(run_dir).as_deref() == Some("interrupted") {
+            return Err(anyhow!("the learner was stopped; run the plan again to resume it"));
+        }
     }
     let text = std::fs::read_to_string(run_dir.join("report.json")).context("report.json")?;
     let r: serde_json::Value = serde_json::from_str(&text).context("report.json")?;

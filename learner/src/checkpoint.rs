@@ -207,9 +207,12 @@ impl Writer {
     pub fn new(folder: PathBuf) -> Writer {
         let (tx, rx) = std::sync::mpsc::sync_channel::<(Checkpoint, u64)>(0);
         let into = folder.clone();
+        // Its logs belong to the run that made it.
+        let span = tracing::Span::current();
         let thread = std::thread::Builder::new()
             .name("checkpoint".into())
             .spawn(move || {
+                let _run = span.entered();
                 let folder = into;
                 for (c, index) in rx {
                     let t0 = std::time::Instant::now();

@@ -23,6 +23,8 @@ pub enum TrainError {
     Thread(std::io::Error),
     #[error("demo file has {have} episodes, demos.count asks for {want}")]
     TooFewDemos { have: usize, want: usize },
+    #[error("run directory {} is in use by another learner (process {pid}, by its lock file)", path.display())]
+    RunDirBusy { path: PathBuf, pid: String },
     #[error("cannot resume: {0}")]
     Resume(String),
     #[error("cannot resume: the config differs from the checkpoint's in {}; only {} may change", .0.join(", "), crate::config::RESUME_SAFE_FIELDS.join(", "))]

@@ -47,6 +47,29 @@ pub struct RunDir {
     first_at_95: Option<usize>,
 }
 
+/// Holds `RUN_DIR/lock` for as long as it lives: one learner per run directory.
+#[derive(Debug)]
+pub struct Lock(#[allow(dead_code)] File);
+
+/// Takes the run directory's lock (making the directory), or says which learner holds it.
+pub fn lock(path: &Path) -> Result<Lock, TrainError> {
+    let io = io_error(path);
+    std::fs::create_dir_all(path).map_err(&io)?;
+    let f = std::fs::OpenOptions::new().create(true).truncate(false).write(true).open(path.join("lock")).map_err(&io)?;
+    match f.try_lock() {
+        Ok(()) => {
+            let _ = f.set_len(0);
+            let _ = writeln!(&f, "{}", std::process::id());
+            Ok(Lock(f))
+        }
+        Err(std::fs::TryLockError::WouldBlock) => {
+            let pid = std::fs::read_to_string(path.join("lock")).unwrap_or_default();
+            Err(TrainError::RunDirBusy { path: path.to_owned(), pid: pid.trim().to_owned() })
+        }
+        Err(std::fs::TryLockError::Error(e)) => Err(io(e)),
+    }
+}
+
 impl RunDir {
     /// Creates the directory, writes the config used and opens the two JSON-lines files. A
     /// directory that already holds a run (any of [`RUN_FILES`]) is refused, never overwritten.

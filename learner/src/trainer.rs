@@ -153,6 +153,7 @@ fn snapshot(cfg: &Config, out: &mut RunDir, offline: &Offline, progress: Progres
 /// written, `report.json` says `"status": "interrupted"`, and the run ends with
 /// [`TrainError::Stopped`], without the final evaluation.
 pub fn run(cfg: &Config, run_dir: &Path, resume: bool, shutdown: &Shutdown) -> Result<Report, TrainError> {
+    let _lock = crate::rundir::lock(run_dir)?;
     let mut env = AnyEnv::new(cfg.task)?;
     let mut eval_env = AnyEnv::new(cfg.task)?;
     let spec = env.spec().clone();

@@ -91,7 +91,7 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(_) | Err(TrainError::Stopped { .. }) => ExitCode::SUCCESS,
-        Err(e @ (TrainError::RunDirTaken { .. } | TrainError::ConfigChanged(_))) => {
+        Err(e @ (TrainError::RunDirTaken { .. } | TrainError::RunDirBusy { .. } | TrainError::ConfigChanged(_))) => {
             tracing::error!("{e}");
             ExitCode::from(64)
         }

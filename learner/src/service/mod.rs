@@ -45,6 +45,7 @@ pub use state::{IngestLine, Refusal, MAX_ACTOR_ID};
 /// cleanly (see [`finish_stopped`]) with [`TrainError::Stopped`].
 pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown) -> Result<Report, TrainError> {
     let start = Instant::now();
+    let _lock = crate::rundir::lock(run_dir)?;
     let mut out = RunDir::create(cfg, run_dir, start)?;
     let env = AnyEnv::new(cfg.task)?;
     let (obs_dim, act_dim) = (env.spec().obs_dim, env.spec().act_dim());
