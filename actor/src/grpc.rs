@@ -7,9 +7,11 @@ use std::time::Duration;
 
 use awet_common::protocol::{ActorMessage, Assignment, Discarded, Registration, Rollout, Shape, TransportKind, Weights};
 use awet_proto::v1 as pb;
+use awet_proto::auth::Bearer;
 use awet_proto::v1::learner_client::LearnerClient;
 use tokio::runtime::Handle;
 use tokio::sync::{mpsc, Notify};
+use tonic::service::interceptor::InterceptedService;
 use tonic::transport::{Channel, Endpoint};
 
 use crate::transport::{Flow, Transport};
@@ -18,8 +20,26 @@ use tracing::warn;
 /// The largest message either side accepts, matching the learner's default.
 pub const MAX_MESSAGE: usize = 16 * 1024 * 1024;
 
-/// Connects to `url`, retrying with backoff (0.1 s doubling to 2 s) for up to `patience`.
-pub async fn connect(url: &str, patience: Duration) -> Result<LearnerClient<Channel>, String> {
+/// Where the learner is, and the credential every call to it carries.
+#[derive(Debug, Clone)]
+pub struct LearnerAddr {
+    pub url: String,
+    pub auth: Bearer,
+}
+
+impl From<&str> for LearnerAddr {
+    /// A learner that takes calls without a token.
+    fn from(url: &str) -> Self {
+        LearnerAddr { url: url.to_owned(), auth: Bearer::default() }
+    }
+}
+
+/// A client of the learner whose calls carry its token.
+pub type Client = LearnerClient<InterceptedService<Channel, Bearer>>;
+
+/// Connects to the learner, retrying with backoff (0.1 s doubling to 2 s) for up to `patience`.
+pub async fn connect(to: &LearnerAddr, patience: Duration) -> Result<Client, String> {
+    let url = &to.url;
     let endpoint = Endpoint::from_shared(url.to_owned()).map_err(|e| format!("learner URL {url}: {e}"))?.connect_timeout(Duration::from_secs(2))
         // A connection that stops answering pings is dropped, so a subscription cannot hang on it.
         .http2_keep_alive_interval(Duration::from_secs(10))
@@ -28,7 +48,7 @@ pub async fn connect(url: &str, patience: Duration) -> Result<LearnerClient<Chan
     let mut wait = Duration::from_millis(100);
     loop {
         match endpoint.connect().await {
-            Ok(ch) => return Ok(LearnerClient::new(ch).max_decoding_message_size(MAX_MESSAGE).max_encoding_message_size(MAX_MESSAGE)),
+            Ok(ch) => return Ok(LearnerClient::with_interceptor(ch, to.auth.clone()).max_decoding_message_size(MAX_MESSAGE).max_encoding_message_size(MAX_MESSAGE)),
             Err(e) if start.elapsed() >= patience => return Err(format!("learner {url} unreachable for {:.0} s: {e}", patience.as_secs_f64())),
             Err(_) => {}
         }
@@ -39,13 +59,14 @@ pub async fn connect(url: &str, patience: Duration) -> Result<LearnerClient<Chan
 
 /// Registers, retrying while the learner is unreachable or still in its offline stage; the
 /// reply is checked ([`Assignment`]'s conversion) before anything uses it.
-pub async fn register(url: &str, actor_id: u32, transport: TransportKind, patience: Duration) -> Result<(LearnerClient<Channel>, Assignment), String> {
+pub async fn register(to: &LearnerAddr, actor_id: u32, transport: TransportKind, patience: Duration) -> Result<(Client, Assignment), String> {
+    let url = &to.url;
     let start = tokio::time::Instant::now();
     let mut wait = Duration::from_millis(100);
     let request = pb::RegisterRequest::from(&Registration { actor: actor_id, transport });
     loop {
         let left = patience.saturating_sub(start.elapsed());
-        let mut client = connect(url, left).await?;
+        let mut client = connect(to, left).await?;
         match client.register(request.clone()).await {
             Ok(r) => {
                 let assigned = Assignment::try_from(r.into_inner()).map_err(|e| format!("the registration reply of {url}: {e}"))?;
@@ -83,13 +104,13 @@ const RENEW_SILENT: Duration = Duration::from_secs(3);
 /// subscription is renewed when it ends or fails (each reason logged through `poll`), when the
 /// learner's acks show it has fallen behind ([`WeightsFeed::learner_at`]), and after
 /// [`RENEW_SILENT`] without a message.
-pub fn spawn_weights(handle: &Handle, url: String, actor_id: u32, shape: Shape, patience: Duration) -> WeightsFeed {
+pub fn spawn_weights(handle: &Handle, to: LearnerAddr, actor_id: u32, shape: Shape, patience: Duration) -> WeightsFeed {
     let latest = Arc::new(Mutex::new(Latest { weights: None, fresh: false, error: None, heard: std::time::Instant::now() }));
     let renew = Arc::new(Notify::new());
     let (shared, kick) = (latest.clone(), renew.clone());
     handle.spawn(async move {
         loop {
-            let mut client = match connect(&url, patience).await {
+            let mut client = match connect(&to, patience).await {
                 Ok(c) => c,
                 Err(e) => {
                     lock(&shared).error = Some(format!("weights subscription: {e}"));
@@ -192,7 +213,7 @@ struct Stream {
 /// The gRPC transport.
 pub struct GrpcTransport {
     handle: Handle,
-    url: String,
+    to: LearnerAddr,
     actor_id: u32,
     patience: Duration,
     stream: Option<Stream>,
@@ -201,19 +222,19 @@ pub struct GrpcTransport {
 
 impl std::fmt::Debug for GrpcTransport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("GrpcTransport").field("url", &self.url).field("actor_id", &self.actor_id).finish_non_exhaustive()
+        f.debug_struct("GrpcTransport").field("url", &self.to.url).field("actor_id", &self.actor_id).finish_non_exhaustive()
     }
 }
 
 impl GrpcTransport {
-    pub fn new(handle: Handle, url: &str, actor_id: u32, weights: WeightsFeed, patience: Duration) -> Self {
-        GrpcTransport { handle, url: url.to_owned(), actor_id, patience, stream: None, weights }
+    pub fn new(handle: Handle, to: &LearnerAddr, actor_id: u32, weights: WeightsFeed, patience: Duration) -> Self {
+        GrpcTransport { handle, to: to.clone(), actor_id, patience, stream: None, weights }
     }
 
     fn open(&mut self) -> Result<(), String> {
-        let (url, id, patience) = (self.url.clone(), self.actor_id, self.patience);
+        let (to, id, patience) = (self.to.clone(), self.actor_id, self.patience);
         let stream = self.handle.block_on(async move {
-            let (mut client, _) = register(&url, id, TransportKind::Grpc, patience).await?;
+            let (mut client, _) = register(&to, id, TransportKind::Grpc, patience).await?;
             let (tx, rx) = mpsc::channel(2);
             let acks = client
                 .submit_rollouts(tokio_stream::wrappers::ReceiverStream::new(rx))
@@ -260,7 +281,7 @@ impl GrpcTransport {
                     // The connection broke: reconnect and resend (at most once more stored).
                     self.stream = None;
                     if start.elapsed() > self.patience {
-                        return Err(format!("learner {} unreachable", self.url));
+                        return Err(format!("learner {} unreachable", self.to.url));
                     }
                     std::thread::sleep(wait);
                     wait = (wait * 2).min(Duration::from_secs(2));

@@ -14,7 +14,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use tracing::{info, info_span, warn};
 
-use crate::grpc::{register, spawn_weights, GrpcTransport};
+use crate::grpc::{register, spawn_weights, GrpcTransport, LearnerAddr};
 use crate::shm::ShmTransport;
 use crate::transport::{Flow, Transport};
 
@@ -43,7 +43,7 @@ pub use awet_common::protocol::TransportKind as Kind;
 
 /// Registers with the learner at `learner` (retrying for `patience`), opens the transport and
 /// runs the actor's loop until the learner finishes or `shutdown` is requested.
-pub fn join(learner: &str, actor_id: u32, kind: Kind, max_episodes: Option<u64>, patience: Duration, shutdown: &Shutdown) -> Result<Summary, String> {
+pub fn join(learner: &LearnerAddr, actor_id: u32, kind: Kind, max_episodes: Option<u64>, patience: Duration, shutdown: &Shutdown) -> Result<Summary, String> {
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().map_err(|e| e.to_string())?;
     let name = kind.name();
     let _actor = info_span!("actor", id = actor_id, transport = name).entered();
@@ -58,10 +58,10 @@ pub fn join(learner: &str, actor_id: u32, kind: Kind, max_episodes: Option<u64>,
         return Ok(Summary { id: actor_id, transport: name.to_owned(), stopped: true, ..Summary::default() });
     };
     let (_, assigned) = registered?;
-    info!("registered with {learner} ({}, {name} transport, policy v{})", assigned.task, assigned.policy_version);
+    info!("registered with {} ({}, {name} transport, policy v{})", learner.url, assigned.task, assigned.policy_version);
     let mut transport: Box<dyn Transport> = match kind {
         Kind::Grpc => {
-            let feed = spawn_weights(rt.handle(), learner.to_owned(), actor_id, assigned.shape, patience);
+            let feed = spawn_weights(rt.handle(), learner.clone(), actor_id, assigned.shape, patience);
             Box::new(GrpcTransport::new(rt.handle().clone(), learner, actor_id, feed, patience))
         }
         Kind::Shm => Box::new(ShmTransport::open(&assigned, patience)?),

@@ -171,6 +171,9 @@ pub struct StatusArgs {
     /// The learner's gRPC URL.
     #[arg(long, default_value = "http://127.0.0.1:50051")]
     pub learner: String,
+    /// A file whose first line is the learner's bearer token (default: the AWET_TOKEN variable).
+    #[arg(long)]
+    pub token_file: Option<std::path::PathBuf>,
     /// Print one JSON object instead of a table.
     #[arg(long)]
     pub json: bool,

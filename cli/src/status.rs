@@ -1,4 +1,4 @@
-//! `awet status --learner URL [--json]`.
+//! `awet status --learner URL [--token-file F] [--json]`.
 
 use std::time::Duration;
 
@@ -15,11 +15,13 @@ pub fn status(a: StatusArgs) -> Result<(), Failure> {
         .map_err(|e| usage(anyhow::anyhow!("--learner {}: {e}", a.learner)))?
         .connect_timeout(Duration::from_secs(3))
         .timeout(Duration::from_secs(10));
+    let token = awet_proto::auth::read_token(a.token_file.as_deref()).map_err(|e| usage(anyhow::anyhow!(e)))?;
+    let auth = awet_proto::auth::Bearer::new(token.as_deref()).map_err(|e| usage(anyhow::anyhow!(e)))?;
     let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     let s = rt
         .block_on(async {
             let channel = endpoint.connect().await?;
-            let reply = LearnerClient::new(channel).status(StatusRequest {}).await?;
+            let reply = LearnerClient::with_interceptor(channel, auth).status(StatusRequest {}).await?;
             Ok::<_, anyhow::Error>(reply.into_inner())
         })
         .with_context(|| format!("asking {} for its status", a.learner))?;

@@ -135,12 +135,12 @@ fn main() {
         let payload_bytes = 4 * (ep.obs.len() + ep.act.len() + ep.rew.len() + ep.next_obs.len());
         for (actor_id, kind) in [(0u32, TransportKind::Shm), (1u32, TransportKind::Grpc)] {
             let (patience, name) = (Duration::from_secs(10), kind.name());
-            let (_, assigned) = rt.block_on(register(&url, actor_id, kind, patience)).unwrap_or_else(|e| panic!("{e}"));
+            let (_, assigned) = rt.block_on(register(&url.as_str().into(), actor_id, kind, patience)).unwrap_or_else(|e| panic!("{e}"));
             let mut transport: Box<dyn Transport> = if kind == TransportKind::Shm {
                 Box::new(ShmTransport::open(&assigned, patience).unwrap_or_else(|e| panic!("{e}")))
             } else {
-                let feed = spawn_weights(rt.handle(), url.clone(), actor_id, assigned.shape, patience);
-                Box::new(GrpcTransport::new(rt.handle().clone(), &url, actor_id, feed, patience))
+                let feed = spawn_weights(rt.handle(), url.as_str().into(), actor_id, assigned.shape, patience);
+                Box::new(GrpcTransport::new(rt.handle().clone(), &url.as_str().into(), actor_id, feed, patience))
             };
             let mut next = 0u64;
             // Warm-up: connections made, buffers allocated.

@@ -11,5 +11,6 @@ pub mod v1 {
 /// The encoded file descriptor set, for gRPC server reflection.
 pub const FILE_DESCRIPTOR_SET: &[u8] = tonic::include_file_descriptor_set!("awet_descriptor");
 
+pub mod auth;
 pub mod convert;
 pub mod shm;

@@ -78,7 +78,7 @@ pub fn actor(id: u32, url: &str, transport: &str) -> JoinHandle<Result<Summary, 
     let url = url.to_owned();
     std::thread::Builder::new()
         .name(format!("actor {id}"))
-        .spawn(move || join(&url, id, kind, None, Duration::from_secs(120), &Shutdown::new()))
+        .spawn(move || join(&url.as_str().into(), id, kind, None, Duration::from_secs(120), &Shutdown::new()))
         .expect("actor thread")
 }
 

@@ -76,12 +76,12 @@ impl Learner {
     /// An actor's transport of `kind`, registered as `actor`.
     fn transport(&self, kind: TransportKind, actor: u32) -> Box<dyn Transport> {
         let patience = Duration::from_secs(10);
-        let (_, assigned) = self.rt.block_on(register(&self.url, actor, kind, patience)).unwrap_or_else(|e| panic!("{e}"));
+        let (_, assigned) = self.rt.block_on(register(&self.url.as_str().into(), actor, kind, patience)).unwrap_or_else(|e| panic!("{e}"));
         match kind {
             TransportKind::Shm => Box::new(ShmTransport::open(&assigned, patience).unwrap_or_else(|e| panic!("{e}"))),
             TransportKind::Grpc => {
-                let feed = spawn_weights(self.rt.handle(), self.url.clone(), actor, assigned.shape, patience);
-                Box::new(GrpcTransport::new(self.rt.handle().clone(), &self.url, actor, feed, patience))
+                let feed = spawn_weights(self.rt.handle(), self.url.as_str().into(), actor, assigned.shape, patience);
+                Box::new(GrpcTransport::new(self.rt.handle().clone(), &self.url.as_str().into(), actor, feed, patience))
             }
         }
     }

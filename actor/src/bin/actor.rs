@@ -1,4 +1,4 @@
-//! `actor --id N --learner URL [--transport shm|grpc] [--episodes N]`: joins a learner, rolls
+//! `actor --id N --learner URL [--token-file F] [--transport shm|grpc] [--episodes N]`: joins a learner, rolls
 //! out its policy, ships kept episodes; prints a JSON summary on stdout when the learner
 //! finishes (or SIGINT/SIGTERM stops it). Exit 64 for bad usage, 1 when the learner cannot be
 //! reached or rejects it.
@@ -21,6 +21,10 @@ struct Cli {
     /// The learner's gRPC URL, e.g. http://127.0.0.1:50051.
     #[arg(long)]
     learner: String,
+    /// A file whose first line is the learner's bearer token (default: the AWET_TOKEN
+    /// variable; neither: no token).
+    #[arg(long)]
+    token_file: Option<std::path::PathBuf>,
     /// How rollouts and weights travel: shm (same host, iceoryx2) or grpc.
     #[arg(long, value_enum, default_value = "grpc")]
     transport: Kind,
@@ -51,7 +55,16 @@ fn main() -> ExitCode {
             return ExitCode::from(1);
         }
     };
-    let result = join(&cli.learner, id, cli.transport, cli.episodes, Duration::from_secs(cli.patience), &shutdown);
+    let auth = awet_proto::auth::read_token(cli.token_file.as_deref()).and_then(|t| awet_proto::auth::Bearer::new(t.as_deref()));
+    let auth = match auth {
+        Ok(a) => a,
+        Err(e) => {
+            eprintln!("actor: {e}");
+            return ExitCode::from(64);
+        }
+    };
+    let learner = awet_actor::grpc::LearnerAddr { url: cli.learner.clone(), auth };
+    let result = join(&learner, id, cli.transport, cli.episodes, Duration::from_secs(cli.patience), &shutdown);
     match result {
         Ok(summary) => {
             println!("{}", serde_json::to_string(&summary).unwrap_or_default());

@@ -38,6 +38,13 @@ struct Cli {
     /// reported and skipped); without it, a run directory that holds a run is refused.
     #[arg(long)]
     resume: bool,
+    /// A file whose first line is the bearer token every actor and `awet status` call must
+    /// carry (default: the AWET_TOKEN variable). Required to listen on a non-loopback address.
+    #[arg(long)]
+    token_file: Option<PathBuf>,
+    /// Serve a non-loopback address without a token (anyone who reaches it can join the run).
+    #[arg(long)]
+    insecure: bool,
     /// Print the config as resolved (file, overrides, defaults) and exit, without running.
     #[arg(long)]
     print_config: bool,
@@ -66,6 +73,18 @@ fn main() -> ExitCode {
     if cli.print_config {
         print!("{}", toml::to_string_pretty(&cfg).unwrap_or_default());
         return ExitCode::SUCCESS;
+    }
+    let mut cfg = cfg;
+    match awet_proto::auth::read_token(cli.token_file.as_deref()) {
+        Ok(token) => cfg.service.token = awet_learner::config::Secret(token),
+        Err(e) => {
+            eprintln!("learner: {e}");
+            return ExitCode::from(64);
+        }
+    }
+    if cfg.mode() == LearnerMode::Service && !cfg.service.listen.ip().is_loopback() && cfg.service.token.0.is_none() && !cli.insecure {
+        eprintln!("learner: service.listen {} is not a loopback address: give a token (--token-file or AWET_TOKEN), or --insecure to serve it without one", cfg.service.listen);
+        return ExitCode::from(64);
     }
     if let Some(n) = cli.update_threads {
         awet_learner::agent::set_update_threads(n.into());

@@ -286,6 +286,20 @@ pub struct ServiceConfig {
     pub shm_max_actors: usize,
     pub shm_buffer: usize,
     pub max_message_mib: usize,
+    /// The bearer token every call must carry (`learner --token-file` or `AWET_TOKEN`); never
+    /// read from or written to a config file.
+    #[serde(skip)]
+    pub token: Secret,
+}
+
+/// A secret given at start; its `Debug` shows only whether it is set.
+#[derive(Clone, PartialEq, Eq, Default)]
+pub struct Secret(pub Option<String>);
+
+impl std::fmt::Debug for Secret {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(if self.0.is_some() { "Secret(set)" } else { "Secret(none)" })
+    }
 }
 
 /// A config that cannot be used, with the file and the field named.

@@ -173,6 +173,9 @@ impl Server {
             .map_err(|e| TrainError::Listen(bound.to_string(), e.to_string()))?;
         let limit = cfg.service.max_message_mib * 1024 * 1024;
         let service = LearnerServer::new(LearnerService { inbox: inbox.clone() }).max_decoding_message_size(limit).max_encoding_message_size(limit);
+        // Every call but health and reflection carries the token, when the learner has one.
+        let check = awet_proto::auth::Check::new(cfg.service.token.0.as_deref()).map_err(|e| TrainError::Listen(bound.to_string(), e))?;
+        let service = tonic::service::interceptor::InterceptedService::new(service, check);
         let (stop, stop_rx) = tokio::sync::oneshot::channel::<()>();
         // TCP_NODELAY: without it a rollout's last segment waits for the actor's delayed ACK,
         // about 40 ms (measured by the transport benchmark).

@@ -1,0 +1,98 @@
+//! The learner's bearer token, with real processes: a learner started with a token refuses
+//! every call of the `Learner` service without it or with another one (`UNAUTHENTICATED`:
+//! register, submit, the weights, status), keeps health open, and trains with an actor and
+//! `awet status` that carry it; a learner told to listen on a non-loopback address without a
+//! token refuses to start.
+
+use std::path::Path;
+use std::process::Command;
+use std::time::Duration;
+
+use awet_proto::v1 as pb;
+use awet_proto::v1::learner_client::LearnerClient;
+use awet_tests::procs::{bin, read_json, wait_for_address, Proc};
+use awet_tests::repo_root;
+
+const TOKEN: &str = "test-token-0123456789abcdef";
+
+fn learner_cmd(run_dir: &Path, listen: &str, extra: &[&str]) -> Command {
+    let root = repo_root();
+    let mut cmd = Command::new(bin("learner"));
+    cmd.current_dir(&root).arg("--config").arg(root.join("deploy/configs/pendulum.toml")).arg("--run-dir").arg(run_dir).arg("--listen").arg(listen);
+    for s in ["actors.local=0", "online.episodes=3", "offline.critic_steps=10", "offline.actor_steps=10", "eval.episodes=2", "eval.every=1000"] {
+        cmd.arg("--set").arg(s);
+    }
+    cmd.arg("--set").arg(format!("demos.path=\"{}\"", run_dir.with_extension("npz").display()));
+    cmd.args(extra);
+    cmd
+}
+
+#[test]
+fn without_the_token_every_call_is_refused_and_with_it_the_run_completes() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let token_file = dir.path().join("token");
+    std::fs::write(&token_file, format!("{TOKEN}\n")).expect("token file");
+    let run_dir = dir.path().join("run");
+    let learner = Proc::spawn("learner", learner_cmd(&run_dir, "127.0.0.1:0", &["--token-file", token_file.to_str().expect("path")]));
+    let url = format!("http://{}", wait_for_address(&run_dir, &learner, Duration::from_secs(120)));
+
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().expect("runtime");
+    rt.block_on(async {
+        let channel = tonic::transport::Endpoint::from_shared(url.clone()).expect("url").connect().await.expect("connect");
+        let mut health = tonic_health::pb::health_client::HealthClient::new(channel.clone());
+        let serving = health.check(tonic_health::pb::HealthCheckRequest { service: String::new() }).await.expect("health needs no token");
+        assert_eq!(serving.into_inner().status, tonic_health::pb::health_check_response::ServingStatus::Serving as i32);
+        for token in [None, Some("another-token-0123456789abcdef")] {
+            let auth = awet_proto::auth::Bearer::new(token).expect("bearer");
+            let mut c = LearnerClient::with_interceptor(channel.clone(), auth);
+            let what = format!("token {token:?}");
+            let code = |r: Result<(), tonic::Status>| r.err().map(|s| s.code());
+            assert_eq!(code(c.register(pb::RegisterRequest { actor_id: 0, transport: "grpc".into() }).await.map(|_| ())), Some(tonic::Code::Unauthenticated), "register, {what}");
+            assert_eq!(code(c.status(pb::StatusRequest {}).await.map(|_| ())), Some(tonic::Code::Unauthenticated), "status, {what}");
+            assert_eq!(code(c.subscribe_weights(pb::WeightsRequest { actor_id: 0 }).await.map(|_| ())), Some(tonic::Code::Unauthenticated), "weights, {what}");
+            let submit = c.submit_rollouts(tokio_stream::iter(Vec::<pb::ActorMessage>::new())).await.map(|_| ());
+            assert_eq!(code(submit), Some(tonic::Code::Unauthenticated), "submit, {what}");
+        }
+    });
+
+    // `awet status` without the token fails; with it, it answers.
+    let status = |with: bool| {
+        let mut cmd = Command::new(bin("awet"));
+        cmd.args(["status", "--json", "--learner", &url]).env_remove("AWET_TOKEN");
+        if with {
+            cmd.env("AWET_TOKEN", TOKEN);
+        }
+        cmd.output().expect("awet status")
+    };
+    let refused = status(false);
+    assert!(!refused.status.success() && String::from_utf8_lossy(&refused.stderr).contains("bearer token"), "{}", String::from_utf8_lossy(&refused.stderr));
+    let answered = status(true);
+    assert!(answered.status.success(), "{}", String::from_utf8_lossy(&answered.stderr));
+
+    // An actor with the token trains the run to its end.
+    let mut cmd = Command::new(bin("actor"));
+    cmd.current_dir(repo_root()).args(["--id", "0", "--learner", &url, "--transport", "grpc", "--patience", "120", "--token-file"]).arg(&token_file);
+    let actor = Proc::spawn("actor 0", cmd);
+    let (ok, summary) = actor.finish(Duration::from_secs(300));
+    assert!(ok, "the actor with the token failed");
+    assert!(summary.contains("\"finished\":true"), "{summary}");
+    let (ok, _) = learner.finish(Duration::from_secs(120));
+    assert!(ok, "the learner failed");
+    assert_eq!(read_json(&run_dir.join("report.json"))["episodes"], 3);
+}
+
+#[test]
+fn a_non_loopback_learner_without_a_token_refuses_to_start() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = learner_cmd(&dir.path().join("run"), "0.0.0.0:0", &[]).env_remove("AWET_TOKEN").output().expect("learner");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(64), "{err}");
+    assert!(err.contains("not a loopback address") && err.contains("--token-file") && err.contains("--insecure"), "{err}");
+    // A token that is too short is refused by name.
+    let short = dir.path().join("short");
+    std::fs::write(&short, "abc\n").expect("write");
+    let out = learner_cmd(&dir.path().join("run2"), "127.0.0.1:0", &["--token-file", short.to_str().expect("path")]).output().expect("learner");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(64), "{err}");
+    assert!(err.contains("at least 16"), "{err}");
+}
