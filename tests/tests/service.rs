@@ -294,6 +294,13 @@ fn bad_rollouts_are_rejected_and_the_run_goes_on() {
     r.next_observations.truncate(10 * obs_dim);
     r.actions.truncate(10 * act_dim);
     bad.push(("wrong length", r, tonic::Code::InvalidArgument));
+    // Finite but far outside anything the task holds (D_E's range, widened by trust.obs_margin).
+    let mut r = good(7, 0);
+    r.observations[4] = 3.4e38;
+    bad.push(("an observation of 3.4e38", r, tonic::Code::InvalidArgument));
+    let mut r = good(7, 0);
+    r.next_observations = vec![-1e30; T as usize * obs_dim];
+    bad.push(("next observations of -1e30", r, tonic::Code::InvalidArgument));
     let mut r = good(7, 3);
     r.policy_version = 1_000_000;
     bad.push(("future policy version", r, tonic::Code::InvalidArgument));

@@ -149,6 +149,7 @@ conformance!(
     broken_rollouts_are_counted_and_store_nothing,
     a_spoofed_actor_id_is_refused,
     discard_reports_count_once_and_goodbyes_are_heard,
+    impossible_claims_are_refused,
     weights_arrive_as_published,
     after_the_end_a_rollout_is_refused_as_late,
 );
@@ -284,6 +285,53 @@ fn discard_reports_count_once_and_goodbyes_are_heard(kind: TransportKind) {
     assert_eq!(t.report(&Discarded { actor: 5, count: 1, through: 11, last: true }), Ok(Flow::Continue));
     let s = l.wait_for("the goodbye heard", |s| actor_status(s, 5).stopped);
     assert_eq!(s.episodes_discarded, 10);
+    l.end();
+}
+
+/// Values no legal episode holds and counts no actor can have: a reward under the task's floor
+/// (an absurd one too), an episode index far past the actor's, more discards than the indices
+/// before a rollout hold, a discard report for more episodes than its indices hold or far ahead.
+/// Each is refused, counted against the actor, and changes nothing.
+fn impossible_claims_are_refused(kind: TransportKind) {
+    let l = Learner::start();
+    let mut t = l.transport(kind, 8);
+    let with_return = |mut r: Rollout| {
+        r.episode_return = r.rew.iter().map(|&v| f64::from(v)).sum();
+        r
+    };
+    let mut rollouts = Vec::new();
+    let mut r = rollout(l.dims, 8, 0);
+    r.rew[1] = -20.0;
+    rollouts.push(("a reward under Pendulum's floor", with_return(r)));
+    let mut r = rollout(l.dims, 8, 1);
+    r.rew[0] = -1e30;
+    rollouts.push(("an absurd finite reward", with_return(r)));
+    rollouts.push(("an episode index far ahead", rollout(l.dims, 8, 1_000_000)));
+    let mut r = rollout(l.dims, 8, 2);
+    r.discarded_since_last = 2000;
+    rollouts.push(("more discards than the indices before it", r));
+    for (what, r) in &rollouts {
+        let result = t.ship(r);
+        match kind {
+            TransportKind::Grpc => assert!(result.is_err(), "{what}: accepted"),
+            TransportKind::Shm => assert_eq!(result, Ok(Flow::Continue), "{what}"),
+        }
+    }
+    let reports = [("2000 discards through episode 5", Discarded { actor: 8, count: 2000, through: 5, last: false }), ("a report far ahead", Discarded { actor: 8, count: 1, through: 1_000_000, last: false })];
+    for (what, d) in &reports {
+        let result = t.report(d);
+        match kind {
+            TransportKind::Grpc => assert!(result.is_err(), "{what}: accepted"),
+            TransportKind::Shm => assert_eq!(result, Ok(Flow::Continue), "{what}"),
+        }
+    }
+    let n = (rollouts.len() + reports.len()) as u64;
+    let s = l.wait_for("every impossible claim counted", |s| s.rejected == n);
+    assert_eq!(actor_status(&s, 8).rejected, n, "counted against the actor");
+    assert_eq!((s.episodes_kept, s.episodes_discarded, s.agent_buffer), (0, 0, 0), "nothing counted or stored");
+    // The actor's real episodes go on being taken.
+    assert_eq!(t.ship(&rollout(l.dims, 8, 0)), Ok(Flow::Continue));
+    l.wait_for("the good one stored", |s| s.episodes_kept == 1);
     l.end();
 }
 

@@ -52,6 +52,17 @@ impl TaskName {
         }
     }
 
+    /// A floor under the task's per-step reward that no legal step goes below: Pendulum's
+    /// `−(π² + 0.1·8² + 0.001·2²)` (its largest angle, speed and torque); for the MuJoCo tasks,
+    /// whose reward is the negated distance, −100 (a distance of 100 m, beyond any of their
+    /// arenas). The learner refuses rollouts with a reward below it.
+    pub fn reward_min(self) -> f64 {
+        match self {
+            TaskName::Pendulum => -(std::f64::consts::PI.powi(2) + 0.1 * 64.0 + 0.001 * 4.0),
+            TaskName::Reacher | TaskName::Pusher | TaskName::FetchReach => -100.0,
+        }
+    }
+
     /// The Gymnasium environment this task reproduces.
     pub fn gymnasium_id(self) -> &'static str {
         match self {

@@ -70,6 +70,33 @@ pub struct Config {
     /// it holds the defaults.
     #[serde(default, skip_serializing_if = "CheckpointConfig::is_default")]
     pub checkpoint: CheckpointConfig,
+    /// Optional in the file, like `checkpoint`.
+    #[serde(default, skip_serializing_if = "TrustConfig::is_default")]
+    pub trust: TrustConfig,
+}
+
+/// What the service accepts from actors beyond the run's shape (`actors.local = 0`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrustConfig {
+    /// Observations must lie within D_E's range per dimension widened by this many times that
+    /// range (at least 1 in the observation's units) on each side.
+    pub obs_margin: f64,
+    /// A rollout's episode index may run at most this far past the actor's next one (the
+    /// learner's count of what it stored and heard discarded).
+    pub episode_window: u64,
+}
+
+impl Default for TrustConfig {
+    fn default() -> Self {
+        TrustConfig { obs_margin: 100.0, episode_window: 256 }
+    }
+}
+
+impl TrustConfig {
+    fn is_default(&self) -> bool {
+        *self == TrustConfig::default()
+    }
 }
 
 /// How often the learner writes a checkpoint (`checkpoints/` in the run directory).
@@ -323,6 +350,11 @@ impl Config {
         {
             value.insert("checkpoint".into(), defaults);
         }
+        if !value.contains_key("trust")
+            && let Ok(defaults) = toml::Value::try_from(TrustConfig::default())
+        {
+            value.insert("trust".into(), defaults);
+        }
         for o in overrides {
             apply_override(&mut value, o).map_err(err)?;
         }
@@ -384,6 +416,8 @@ impl Config {
         check(o.lambda2 >= 0.0, "offline.lambda2", ">= 0", o.lambda2)?;
         check(on.episodes > 0, "online.episodes", "positive", on.episodes)?;
         check(self.checkpoint.every > 0, "checkpoint.every", "positive", self.checkpoint.every)?;
+        check(self.trust.obs_margin.is_finite() && self.trust.obs_margin >= 0.0, "trust.obs_margin", "finite and >= 0", self.trust.obs_margin)?;
+        check(self.trust.episode_window > 0, "trust.episode_window", "positive", self.trust.episode_window)?;
         check(on.episode_steps >= 2 && on.episode_steps % 2 == 0, "online.episode_steps", "an even number >= 2", on.episode_steps)?;
         check(on.buffer_size > 0, "online.buffer_size", "positive", on.buffer_size)?;
         check(on.batch_size > 0 && on.batch_size <= on.buffer_size, "online.batch_size", "between 1 and online.buffer_size", on.batch_size)?;

@@ -27,6 +27,42 @@ pub enum IngestError {
     Done,
 }
 
+/// The observations the service accepts: D_E's range per dimension widened on each side by
+/// `trust.obs_margin` times that range (at least 1).
+#[derive(Debug, Clone, PartialEq)]
+pub(super) struct Envelope {
+    lo: Vec<f32>,
+    hi: Vec<f32>,
+}
+
+impl Envelope {
+    pub(super) fn around(d_e: &crate::buffer::ExpertBuffer, margin: f64) -> Envelope {
+        let dim = d_e.obs_dim();
+        let (mut lo, mut hi) = (vec![f64::INFINITY; dim], vec![f64::NEG_INFINITY; dim]);
+        for row in d_e.episodes.iter().flat_map(|ep| ep.chunks_exact(dim)) {
+            for (i, &v) in row.iter().enumerate() {
+                lo[i] = lo[i].min(v);
+                hi[i] = hi[i].max(v);
+            }
+        }
+        let widen = |lo: f64, hi: f64| {
+            let pad = margin * (hi - lo).max(1.0);
+            ((lo - pad) as f32, (hi + pad) as f32)
+        };
+        let (lo, hi) = lo.iter().zip(&hi).map(|(&l, &h)| if l <= h { widen(l, h) } else { (f32::MIN, f32::MAX) }).unzip();
+        Envelope { lo, hi }
+    }
+
+    /// The first value of `rows` (`[steps, dim]`) outside the envelope, as an error on `field`.
+    fn check(&self, field: &'static str, rows: &[f32]) -> Result<(), WireError> {
+        let dim = self.lo.len().max(1);
+        match rows.iter().enumerate().find(|&(k, v)| !(self.lo[k % dim]..=self.hi[k % dim]).contains(v)) {
+            None => Ok(()),
+            Some((k, v)) => Err(WireError::invalid(field, format!("{v} at step {} dimension {} is outside [{}, {}] (D_E's range widened by trust.obs_margin)", k / dim, k % dim, self.lo[k % dim], self.hi[k % dim]))),
+        }
+    }
+}
+
 /// What becomes of a rollout taken from the inbox.
 #[derive(Debug, PartialEq)]
 pub(super) enum Admission {
@@ -47,7 +83,25 @@ impl State {
     /// `d.last`: the actor has stopped.
     pub(super) fn discarded(&mut self, d: Discarded) -> Result<(), IngestError> {
         let Discarded { actor, count, through, last } = d;
+        let window = self.cfg.trust.episode_window;
         let rec = self.actors.get_mut(&actor).ok_or(IngestError::UnknownActor(actor))?;
+        let fresh = count > 0 && rec.discards_through.is_none_or(|t| through > t);
+        // The actor's episodes are indices 0..=through: no more can have been discarded, and
+        // `through` cannot run far past what the learner has heard of.
+        let bound = if !fresh {
+            None
+        } else if through >= rec.next_episode.saturating_add(window) {
+            Some(WireError::invalid("through_episode", format!("{through} is more than trust.episode_window ({window}) past the actor's next episode {}", rec.next_episode)))
+        } else if rec.kept.saturating_add(rec.discarded).saturating_add(count) > through.saturating_add(1) {
+            Some(WireError::invalid("count", format!("{count} more discarded, after {} kept and {} discarded, is more episodes than indices 0..={through} hold", rec.kept, rec.discarded)))
+        } else {
+            None
+        };
+        if let Some(source) = bound {
+            rec.rejected += 1;
+            self.rejected += 1;
+            return Err(IngestError::Malformed { actor, episode: through, source });
+        }
         rec.last_seen = Instant::now();
         rec.stopped |= last;
         if count == 0 || rec.discards_through.is_some_and(|t| through <= t) {
@@ -67,6 +121,35 @@ impl State {
         if let Some(rec) = actor.and_then(|a| self.actors.get_mut(&a)) {
             rec.rejected += 1;
         }
+    }
+
+    /// Why `r` is outside what the service accepts beyond its shape, if it is: a reward under
+    /// the task's floor, an observation outside the envelope, an episode index far past the
+    /// actor's next one, or more discards than the indices before it hold. A resend of a stored
+    /// episode is checked for its values only.
+    pub(super) fn out_of_bounds(&self, r: &Rollout) -> Option<WireError> {
+        let floor = self.cfg.task.reward_min() as f32;
+        if let Some((t, v)) = r.rew.iter().enumerate().find(|&(_, &v)| v < floor) {
+            return Some(WireError::invalid("rewards", format!("{v} at step {t} is below the task's floor {floor}")));
+        }
+        if let Some(env) = &self.envelope {
+            if let Err(e) = env.check("observations", &r.obs).and_then(|()| env.check("next_observations", &r.next_obs)) {
+                return Some(e);
+            }
+        }
+        let rec = self.actors.get(&r.actor)?;
+        if rec.received.contains(&r.episode) {
+            return None;
+        }
+        let window = self.cfg.trust.episode_window;
+        if r.episode >= rec.next_episode.saturating_add(window) {
+            return Some(WireError::invalid("episode", format!("{} is more than trust.episode_window ({window}) past the actor's next episode {}", r.episode, rec.next_episode)));
+        }
+        let before = rec.kept.saturating_add(rec.discarded).saturating_add(r.discarded_since_last);
+        if before > r.episode {
+            return Some(WireError::invalid("discarded_since_last", format!("{} more discarded, after {} kept and {} discarded, is more episodes than indices 0..{} hold", r.discarded_since_last, rec.kept, rec.discarded, r.episode)));
+        }
+        None
     }
 
     /// Counts the discards a rollout reports, once: when it first arrives (a resend of a stored

@@ -61,6 +61,7 @@ pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown) -> Result<Report, 
         info_span!("offline").in_scope(|| offline_stage(cfg, &mut agent, &mut rng, shutdown, &mut |p| owner.set_phase(p)))?;
     let et = early_termination(cfg, expert.as_ref(), threshold, obs_dim);
     owner.st.expert_len = expert.as_ref().map_or(0, |e| e.len());
+    owner.st.envelope = expert.as_ref().map(|d_e| ingest::Envelope::around(d_e, cfg.trust.obs_margin));
     service.open(&mut owner, &agent.policy(), Assignment { early_termination: et, ..assignment(cfg, obs_dim, act_dim) });
     let broadcast = &mut service.broadcast;
 

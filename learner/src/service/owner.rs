@@ -140,6 +140,13 @@ impl Owner {
             self.publish();
             return;
         }
+        if let Some(source) = self.st.out_of_bounds(&r) {
+            self.st.malformed(Some(r.actor));
+            let (actor, episode) = (r.actor, r.episode);
+            self.publish();
+            let _ = reply.send(Err(IngestError::Malformed { actor, episode, source }));
+            return;
+        }
         self.st.arrived(&r);
         match self.st.admit(&r) {
             Admission::Held => self.held = Some((r, reply)),

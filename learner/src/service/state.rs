@@ -127,6 +127,8 @@ pub(super) struct State {
     pub(super) last_eval: Option<(f64, u64)>,
     pub(super) last: UpdateMetrics,
     pub(super) pending: VecDeque<IngestLine>,
+    /// The observations accepted (from D_E, once the offline stage has built it).
+    pub(super) envelope: Option<super::ingest::Envelope>,
     pub(super) rate: VecDeque<(Instant, u64)>,
     pub(super) done: bool,
     /// A stop was requested (SIGINT, SIGTERM): the trainer loop ends at its next step.
@@ -157,6 +159,7 @@ impl State {
             last_eval: None,
             last: UpdateMetrics::default(),
             pending: VecDeque::new(),
+            envelope: None,
             rate: VecDeque::new(),
             done: false,
             stop_requested: false,
