@@ -47,6 +47,9 @@ pub fn status(a: StatusArgs) -> Result<(), Failure> {
     if s.withheld_policies > 0 {
         println!("withheld policies   {} (a non-finite weight: not broadcast)", s.withheld_policies);
     }
+    if s.idle_seconds >= 10.0 {
+        println!("idle                no actor has sent anything for {:.0} s", s.idle_seconds);
+    }
     println!("wall time           {:.0} s", s.wall_seconds);
     println!("{:>5} {:>9} {:>8} {:>10} {:>9} {:>5} {:>10}", "actor", "transport", "kept", "discarded", "rejected", "lag", "last seen");
     for r in &s.actors {

@@ -342,6 +342,8 @@ pub struct Status {
     pub withheld_policies: u64,
     /// Updates skipped (nothing changed) because a loss was not finite.
     pub skipped_updates: u64,
+    /// Seconds since any actor last sent a message, while registration is open.
+    pub idle_seconds: f64,
     pub wall_seconds: f64,
     pub actors: Vec<ActorStatus>,
 }

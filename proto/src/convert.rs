@@ -217,6 +217,7 @@ impl From<&Status> for v1::StatusReply {
             abandoned: s.abandoned,
             withheld_policies: s.withheld_policies,
             skipped_updates: s.skipped_updates,
+            idle_seconds: s.idle_seconds,
             episode_budget: s.episode_budget,
             wall_seconds: s.wall_seconds,
             max_lag: s.max_lag,
@@ -268,6 +269,7 @@ impl TryFrom<v1::StatusReply> for Status {
             abandoned: s.abandoned,
             withheld_policies: s.withheld_policies,
             skipped_updates: s.skipped_updates,
+            idle_seconds: s.idle_seconds,
             wall_seconds: s.wall_seconds,
             actors,
         })

@@ -469,3 +469,24 @@ fn json_logs_are_one_object_per_line() {
     }
     assert_eq!(phases.into_iter().collect::<Vec<_>>(), ["offline", "online"]);
 }
+
+/// A learner whose actors are all gone says so: after `service.idle_warn_s` without a message it
+/// logs a warning once, and status shows the silence; an actor that comes then ends the run.
+#[test]
+fn a_learner_without_actors_says_so() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let run_dir = dir.path().join("run");
+    let mut overrides = quick(4);
+    overrides.push("service.idle_warn_s=1".into());
+    let (l, url) = learner("deploy/configs/pendulum.toml", &run_dir, &refs(&overrides));
+    let line = l.wait_for_line("no actor has sent anything", LIMIT);
+    assert!(line.contains("WARN") && line.contains("0 of 4 episodes kept"), "{line}");
+    let status = std::process::Command::new(awet_tests::procs::bin("awet")).args(["status", "--json", "--learner", &url]).output().expect("awet status");
+    let s: Value = serde_json::from_slice(&status.stdout).expect("status JSON");
+    assert!(s["idle_seconds"].as_f64().is_some_and(|x| x >= 1.0), "{s}");
+    let a = actor(0, &url, "grpc");
+    let (ok, _) = l.finish(LIMIT);
+    assert!(ok, "the learner failed");
+    assert!(a.finish(Duration::from_secs(30)).0, "the actor failed");
+    assert_eq!(u(&read_json(&run_dir.join("status.json")), "episodes_kept"), 4);
+}

@@ -313,10 +313,22 @@ pub struct ServiceConfig {
     pub shm_max_actors: usize,
     pub shm_buffer: usize,
     pub max_message_mib: usize,
+    /// Seconds without a message from any actor (registration open) before the learner warns
+    /// in its log; optional in the file, not printed at its default.
+    #[serde(default = "default_idle_warn_s", skip_serializing_if = "is_default_idle_warn_s")]
+    pub idle_warn_s: u64,
     /// The bearer token every call must carry (`learner --token-file` or `AWET_TOKEN`); never
     /// read from or written to a config file.
     #[serde(skip)]
     pub token: Secret,
+}
+
+fn default_idle_warn_s() -> u64 {
+    60
+}
+
+fn is_default_idle_warn_s(s: &u64) -> bool {
+    *s == default_idle_warn_s()
 }
 
 /// A secret given at start; its `Debug` shows only whether it is set.
@@ -344,17 +356,7 @@ impl Config {
         let err = |problem: String| ConfigError { path: path.to_owned(), problem };
         let text = std::fs::read_to_string(path).map_err(|e| err(format!("cannot read: {e}")))?;
         let mut value: toml::Table = text.parse().map_err(|e| err(format!("not valid TOML: {e}")))?;
-        // Sections a file may leave out get their defaults first, so overrides can name them.
-        if !value.contains_key("checkpoint")
-            && let Ok(defaults) = toml::Value::try_from(CheckpointConfig::default())
-        {
-            value.insert("checkpoint".into(), defaults);
-        }
-        if !value.contains_key("trust")
-            && let Ok(defaults) = toml::Value::try_from(TrustConfig::default())
-        {
-            value.insert("trust".into(), defaults);
-        }
+        fill_optional(&mut value);
         for o in overrides {
             apply_override(&mut value, o).map_err(err)?;
         }
@@ -458,6 +460,27 @@ impl Config {
 
 /// `a.b.c=value`: `value` is read as TOML (a number, bool, array, quoted string) or, failing
 /// that, as a bare string.
+/// The fields a file may leave out get their defaults first, so overrides can name them.
+fn fill_optional(value: &mut toml::Table) {
+    let mut put = |table: Option<&str>, key: &str, default: Option<toml::Value>| {
+        let node = match table {
+            Some(t) => match value.get_mut(t) {
+                Some(toml::Value::Table(t)) => t,
+                _ => return,
+            },
+            None => &mut *value,
+        };
+        if let Some(d) = default
+            && !node.contains_key(key)
+        {
+            node.insert(key.to_owned(), d);
+        }
+    };
+    put(None, "checkpoint", toml::Value::try_from(CheckpointConfig::default()).ok());
+    put(None, "trust", toml::Value::try_from(TrustConfig::default()).ok());
+    put(Some("service"), "idle_warn_s", Some(toml::Value::Integer(default_idle_warn_s() as i64)));
+}
+
 fn apply_override(table: &mut toml::Table, spec: &str) -> Result<(), String> {
     let (key, raw) = spec.split_once('=').ok_or_else(|| format!("override '{spec}' is not key=value"))?;
     let value: toml::Value = format!("v = {raw}")

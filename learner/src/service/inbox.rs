@@ -220,6 +220,9 @@ impl Inbox {
         let since = snap.at.elapsed().as_secs_f64();
         let mut status = snap.status.clone();
         status.wall_seconds += since;
+        if snap.open && !snap.done {
+            status.idle_seconds += since;
+        }
         for a in &mut status.actors {
             a.last_seen_seconds += since;
         }

@@ -262,6 +262,8 @@ impl Service {
         }
         owner.st.phase = Phase::Online;
         owner.st.assignment = Some(assignment);
+        // Silence counts from here (actors could not register before).
+        owner.st.heard();
         owner.publish();
     }
 

@@ -134,6 +134,7 @@ impl Owner {
 
     /// A rollout taken from the queue: answered now, or held.
     fn take(&mut self, (r, reply): Envelope) {
+        self.st.heard();
         if reply.is_closed() {
             // Its sender went away while it was queued: dropped, not stored.
             self.st.abandoned += 1;
@@ -164,6 +165,9 @@ impl Owner {
     }
 
     fn control(&mut self, c: Control) {
+        if !matches!(c, Control::Rejected(_)) {
+            self.st.heard();
+        }
         match c {
             Control::Register(r, reply) => {
                 let result = self.st.register(r);
@@ -190,6 +194,7 @@ impl Owner {
             self.st.stop_requested |= self.shutdown.is_triggered();
             match self.st.work(unpublished) {
                 Work::Wait => {
+                    self.st.warn_if_idle();
                     self.serve(IDLE);
                 }
                 work => return work,

@@ -127,6 +127,9 @@ pub(super) struct State {
     pub(super) last_eval: Option<(f64, u64)>,
     pub(super) last: UpdateMetrics,
     pub(super) pending: VecDeque<IngestLine>,
+    /// When any actor last sent a message, and whether the learner has warned of the silence.
+    pub(super) last_heard: Instant,
+    pub(super) idle_warned: bool,
     /// The observations accepted (from D_E, once the offline stage has built it).
     pub(super) envelope: Option<super::ingest::Envelope>,
     pub(super) rate: VecDeque<(Instant, u64)>,
@@ -159,6 +162,8 @@ impl State {
             last_eval: None,
             last: UpdateMetrics::default(),
             pending: VecDeque::new(),
+            last_heard: Instant::now(),
+            idle_warned: false,
             envelope: None,
             rate: VecDeque::new(),
             done: false,
@@ -254,6 +259,7 @@ impl State {
             abandoned: self.abandoned,
             withheld_policies: self.withheld,
             skipped_updates: self.skipped_updates,
+            idle_seconds: if self.assignment.is_some() && !self.done { now.duration_since(self.last_heard).as_secs_f64() } else { 0.0 },
             episode_budget: self.cfg.online.episodes as u64,
             wall_seconds: self.start.elapsed().as_secs_f64(),
             max_lag: self.max_lag,
@@ -298,6 +304,22 @@ impl State {
         }
         if line_episode.is_none() {
             *line_episode = self.pending.pop_front();
+        }
+    }
+
+    /// An actor sent a message.
+    pub(super) fn heard(&mut self) {
+        self.last_heard = Instant::now();
+        self.idle_warned = false;
+    }
+
+    /// Warns once per silence when no actor has sent anything for `service.idle_warn_s` while
+    /// registration is open and the learner waits for data.
+    pub(super) fn warn_if_idle(&mut self) {
+        let silent = self.last_heard.elapsed();
+        if self.assignment.is_some() && !self.done && !self.idle_warned && silent.as_secs() >= self.cfg.service.idle_warn_s {
+            self.idle_warned = true;
+            warn!("no actor has sent anything for {:.0} s: the learner waits for rollouts ({} of {} episodes kept); start actors with --learner pointing here", silent.as_secs_f64(), self.episodes_kept, self.cfg.online.episodes);
         }
     }
 
