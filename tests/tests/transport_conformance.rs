@@ -469,3 +469,70 @@ fn an_oversized_grpc_message_is_answered_and_counted() {
     l.wait_for("a good rollout stored after it", |s| s.episodes_kept == 1);
     l.end();
 }
+
+/// Raw bytes as a gRPC message, for a client that sends what no encoder would.
+#[derive(Debug, Clone, Copy, Default)]
+struct RawCodec;
+
+impl tonic::codec::Encoder for RawCodec {
+    type Item = Vec<u8>;
+    type Error = tonic::Status;
+    fn encode(&mut self, item: Vec<u8>, dst: &mut tonic::codec::EncodeBuf<'_>) -> Result<(), tonic::Status> {
+        use bytes::BufMut;
+        dst.put_slice(&item);
+        Ok(())
+    }
+}
+
+impl tonic::codec::Decoder for RawCodec {
+    type Item = Vec<u8>;
+    type Error = tonic::Status;
+    fn decode(&mut self, src: &mut tonic::codec::DecodeBuf<'_>) -> Result<Option<Vec<u8>>, tonic::Status> {
+        use bytes::Buf;
+        Ok(Some(src.copy_to_bytes(src.remaining()).to_vec()))
+    }
+}
+
+impl tonic::codec::Codec for RawCodec {
+    type Encode = Vec<u8>;
+    type Decode = Vec<u8>;
+    type Encoder = RawCodec;
+    type Decoder = RawCodec;
+    fn encoder(&mut self) -> RawCodec {
+        RawCodec
+    }
+    fn decoder(&mut self) -> RawCodec {
+        RawCodec
+    }
+}
+
+/// gRPC alone: bytes that are no `ActorMessage` (an invalid wire type, a length past the end, a
+/// truncated varint) are each answered with `INVALID_ARGUMENT` and counted, not met with
+/// silence or an OK end of stream, and the learner goes on.
+#[test]
+fn undecodable_grpc_messages_are_answered_and_counted() {
+    let l = Learner::start();
+    let mut actor = l.transport(TransportKind::Grpc, 12);
+    let garbage: [&[u8]; 3] = [&[0xff, 0xff, 0xff, 0xff], &[0x0a, 0x7f, 0x01], &[0x08, 0xff]];
+    for bytes in garbage {
+        let code = l.rt.block_on(async {
+            let channel = tonic::transport::Endpoint::from_shared(l.url.clone()).expect("url").connect().await.expect("connect");
+            let mut grpc = tonic::client::Grpc::new(channel);
+            grpc.ready().await.expect("ready");
+            let path = tonic::codegen::http::uri::PathAndQuery::from_static("/awet.v1.Learner/SubmitRollouts");
+            let request = tonic::Request::new(tokio_stream::iter(vec![bytes.to_vec()]));
+            match grpc.streaming(request, path, RawCodec).await {
+                Ok(resp) => match resp.into_inner().message().await {
+                    Err(s) => s.code(),
+                    Ok(a) => panic!("{bytes:?}: answered {a:?}"),
+                },
+                Err(s) => s.code(),
+            }
+        });
+        assert_eq!(code, tonic::Code::InvalidArgument, "{bytes:?}");
+    }
+    l.wait_for("the undecodable messages counted", |s| s.rejected == garbage.len() as u64);
+    assert_eq!(actor.ship(&rollout(l.dims, 12, 0)), Ok(Flow::Continue));
+    l.wait_for("a good rollout stored after them", |s| s.episodes_kept == 1);
+    l.end();
+}
