@@ -344,6 +344,9 @@ pub struct Status {
     pub skipped_updates: u64,
     /// Seconds since any actor last sent a message, while registration is open.
     pub idle_seconds: f64,
+    /// Episode indices the actors ran after the checkpoint a resumed run started from, which it
+    /// does not have.
+    pub lost_after_checkpoint: u64,
     pub wall_seconds: f64,
     pub actors: Vec<ActorStatus>,
 }

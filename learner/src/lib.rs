@@ -34,6 +34,7 @@ pub mod malloc;
 pub mod nets;
 pub mod offline;
 pub mod report;
+pub mod resume;
 pub mod rundir;
 pub mod service;
 pub mod trainer;

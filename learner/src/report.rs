@@ -40,6 +40,10 @@ pub struct Report {
     /// Kept episodes at the first evaluation that reached the final success rate's level of
     /// 95% (None if none did).
     pub first_episode_at_95: Option<usize>,
+    /// A service run resumed from a checkpoint: episode indices its actors ran after that
+    /// checkpoint whose data the resumed learner does not have.
+    #[serde(skip_serializing_if = "is_zero_u64")]
+    pub lost_after_checkpoint: u64,
     /// The commit the learner was built from ([`crate::BUILD_COMMIT`]).
     pub commit: &'static str,
 }
@@ -65,13 +69,14 @@ impl Report {
             offline_seconds: 0.0,
             wall_seconds: 0.0,
             first_episode_at_95: None,
+            lost_after_checkpoint: 0,
             commit: crate::BUILD_COMMIT,
         }
     }
 }
 
 /// Means of one episode's update metrics.
-#[derive(Debug, Default)]
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 pub(crate) struct Summary {
     n: usize,
     n_actor: usize,
@@ -142,4 +147,8 @@ impl Summary {
             skipped_updates: self.skipped,
         }
     }
+}
+
+fn is_zero_u64(n: &u64) -> bool {
+    *n == 0
 }

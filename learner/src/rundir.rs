@@ -70,6 +70,25 @@ pub fn lock(path: &Path) -> Result<Lock, TrainError> {
     }
 }
 
+/// The newest valid checkpoint of the run in `path`, to resume it (a torn or invalid newer one
+/// is logged and skipped). A run there that stopped before its first checkpoint is removed, to
+/// start over; a finished run is refused.
+pub fn to_resume(path: &Path) -> Result<Option<(PathBuf, crate::checkpoint::Checkpoint)>, TrainError> {
+    let report = std::fs::read_to_string(path.join("report.json")).ok().and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());
+    if report.is_some_and(|r| r["status"] == "done") {
+        return Err(TrainError::Resume(format!("{} holds a finished run (report.json)", path.display())));
+    }
+    let (found, skipped) = crate::checkpoint::newest(&crate::checkpoint::folder(path));
+    for e in &skipped {
+        tracing::warn!("skipped: {e}");
+    }
+    if found.is_none() && (!skipped.is_empty() || RunDir::holds_run(path).is_some()) {
+        tracing::warn!("{}: no valid checkpoint, the run starts over", path.display());
+        RunDir::clear(path)?;
+    }
+    Ok(found)
+}
+
 impl RunDir {
     /// Creates the directory, writes the config used and opens the two JSON-lines files. A
     /// directory that already holds a run (any of [`RUN_FILES`]) is refused, never overwritten.

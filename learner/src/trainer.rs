@@ -28,16 +28,17 @@ use awet_common::tasks::{AnyEnv, Env};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use tracing::{info, info_span, warn};
+use tracing::{info, info_span};
 
-use crate::agent::{Agent, AgentState, RngState};
-use crate::buffer::{AgentBuffer, Batch, ExpertBuffer, RingState};
+use crate::agent::Agent;
+use crate::buffer::{AgentBuffer, Batch};
 use crate::checkpoint::{self, Checkpoint, Tensors};
 use crate::config::{Config, TimeLimit};
 use crate::error::TrainError;
 use crate::offline::{early_termination, offline_stage, Offline};
 use crate::report::{Means, Report, Status, Summary};
-use crate::rundir::{Position, RunDir};
+use crate::resume::{Core, Parts};
+use crate::rundir::RunDir;
 
 /// One line of `metrics.jsonl`.
 #[derive(Debug, Serialize)]
@@ -69,49 +70,18 @@ struct Progress {
 /// What a trainer checkpoint holds besides its tensors (the agent's, `d_a/*`, `d_e/*`).
 #[derive(Debug, Serialize, Deserialize)]
 struct Resumable {
-    /// The config the run was started (or last resumed) with, as TOML.
-    config: String,
+    #[serde(flatten)]
+    core: Core,
     progress: Progress,
-    position: Position,
-    rng: RngState,
-    agent: AgentState,
-    d_a: RingState,
-    expert: bool,
-    s_th: Option<f64>,
-    offline_seconds: f64,
 }
 
 /// Where a run starts: a fresh run directory, or the newest valid checkpoint in it.
 fn start(cfg: &Config, run_dir: &Path, resume: bool, agent: &mut Agent, rng: &mut ChaCha8Rng, d_a: &mut AgentBuffer, shutdown: &Shutdown) -> Result<(RunDir, Offline, Progress), TrainError> {
-    if resume {
-        let report = std::fs::read_to_string(run_dir.join("report.json")).ok().and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());
-        if report.is_some_and(|r| r["status"] == "done") {
-            return Err(TrainError::Resume(format!("{} holds a finished run (report.json)", run_dir.display())));
-        }
-        let (found, skipped) = checkpoint::newest(&checkpoint::folder(run_dir));
-        for e in &skipped {
-            warn!("skipped: {e}");
-        }
-        if let Some((path, c)) = found {
-            let r: Resumable = serde_json::from_value(c.state).map_err(|e| TrainError::Resume(format!("{}: {e}", path.display())))?;
-            let old: Config = toml::from_str(&r.config).map_err(|e| TrainError::Resume(format!("{}: its config: {e}", path.display())))?;
-            let changed = cfg.unsafe_changes(&old);
-            if !changed.is_empty() {
-                return Err(TrainError::ConfigChanged(changed));
-            }
-            agent.load_state(&c.tensors, &r.agent)?;
-            *rng = r.rng.restore("rng")?;
-            d_a.load(&c.tensors, r.d_a)?;
-            let expert = r.expert.then(|| ExpertBuffer::load(&c.tensors, d_a.obs_dim(), d_a.act_dim())).transpose()?;
-            let out = RunDir::reopen(cfg, run_dir, &r.position)?;
-            info!("resumed from {}: {} episodes kept, {} updates", path.display(), r.progress.kept, agent.updates());
-            return Ok((out, Offline { expert, threshold: r.s_th, seconds: r.offline_seconds }, r.progress));
-        }
-        if !skipped.is_empty() || RunDir::holds_run(run_dir).is_some() {
-            // Stopped before its first checkpoint (in the offline stage): it starts over.
-            warn!("{}: no valid checkpoint, the run starts over", run_dir.display());
-            RunDir::clear(run_dir)?;
-        }
+    if resume && let Some((path, c)) = crate::rundir::to_resume(run_dir)? {
+        let r: Resumable = serde_json::from_value(c.state).map_err(|e| TrainError::Resume(format!("{}: {e}", path.display())))?;
+        let (out, offline) = r.core.restore(KIND, cfg, run_dir, &path, &c.tensors, agent, rng, d_a)?;
+        info!("resumed from {}: {} episodes kept, {} updates", path.display(), r.progress.kept, agent.updates());
+        return Ok((out, offline, r.progress));
     }
     let mut out = RunDir::create(cfg, run_dir, Instant::now())?;
     let offline = info_span!("offline").in_scope(|| offline_stage(cfg, agent, rng, shutdown, &mut |_| {}))?;
@@ -127,25 +97,13 @@ fn start(cfg: &Config, run_dir: &Path, resume: bool, agent: &mut Agent, rng: &mu
 /// The loop's whole state, as a checkpoint.
 fn snapshot(cfg: &Config, out: &mut RunDir, offline: &Offline, progress: Progress, rng: &ChaCha8Rng, agent: &Agent, d_a: &AgentBuffer) -> Result<Checkpoint, TrainError> {
     let mut tensors = Tensors::default();
-    let agent_state = agent.save_state(&mut tensors)?;
-    let ring = d_a.save(&mut tensors);
-    if let Some(d_e) = &offline.expert {
-        d_e.save(&mut tensors);
-    }
-    let r = Resumable {
-        config: toml::to_string_pretty(cfg).unwrap_or_default(),
-        progress,
-        position: out.position()?,
-        rng: RngState::of(rng),
-        agent: agent_state,
-        d_a: ring,
-        expert: offline.expert.is_some(),
-        s_th: offline.threshold,
-        offline_seconds: offline.seconds,
-    };
-    let state = serde_json::to_value(&r).map_err(|e| TrainError::Resume(format!("checkpoint state: {e}")))?;
+    let core = Core::save(KIND, cfg, out, Parts { agent, rng, d_a, offline }, &mut tensors)?;
+    let state = serde_json::to_value(Resumable { core, progress }).map_err(|e| TrainError::Resume(format!("checkpoint state: {e}")))?;
     Ok(Checkpoint { tensors, state })
 }
+
+/// This learner, as its checkpoints name it.
+const KIND: &str = "trainer";
 
 /// Runs one training run into `run_dir` (continuing it from its newest checkpoint if `resume`),
 /// logging its progress (`tracing`). A requested `shutdown` stops it between episodes (or at

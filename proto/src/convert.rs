@@ -218,6 +218,7 @@ impl From<&Status> for v1::StatusReply {
             withheld_policies: s.withheld_policies,
             skipped_updates: s.skipped_updates,
             idle_seconds: s.idle_seconds,
+            lost_after_checkpoint: s.lost_after_checkpoint,
             episode_budget: s.episode_budget,
             wall_seconds: s.wall_seconds,
             max_lag: s.max_lag,
@@ -270,6 +271,7 @@ impl TryFrom<v1::StatusReply> for Status {
             withheld_policies: s.withheld_policies,
             skipped_updates: s.skipped_updates,
             idle_seconds: s.idle_seconds,
+            lost_after_checkpoint: s.lost_after_checkpoint,
             wall_seconds: s.wall_seconds,
             actors,
         })

@@ -53,7 +53,7 @@ pub fn learner(config: &str, run_dir: &Path, overrides: &[&str]) -> Learner {
     let dir = run_dir.to_owned();
     let thread = std::thread::Builder::new()
         .name("learner".into())
-        .spawn(move || service::run(&cfg, &dir, &Shutdown::new()).map_err(|e| e.to_string()))
+        .spawn(move || service::run(&cfg, &dir, false, &Shutdown::new()).map_err(|e| e.to_string()))
         .expect("learner thread");
     // The address the learner writes once it serves (bounded poll).
     let start = std::time::Instant::now();

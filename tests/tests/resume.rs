@@ -169,3 +169,63 @@ fn wait_exit(mut p: Proc) -> (Option<i32>, String) {
         std::thread::sleep(Duration::from_millis(20));
     }
 }
+
+/// The service across two learner crashes: a learner with a shared-memory actor and a gRPC actor
+/// is killed (SIGKILL) twice between checkpoints and resumed on the same address; the actors are
+/// never restarted. The run finishes its budget, no (actor, episode) is stored twice, and the
+/// episodes missing from each actor's stored sequence are exactly what the learner counts as run
+/// after the checkpoint it resumed from (`lost_after_checkpoint`; ET is off, so no episode is
+/// discarded).
+#[test]
+fn a_service_learner_killed_twice_is_resumed_and_its_actors_go_on() {
+    let dir = scratch("service");
+    let run = dir.join("run");
+    let port = awet_tests::procs::free_port();
+    let root = repo_root();
+    let start = |resume: bool| {
+        let mut cmd = Command::new(bin("learner"));
+        cmd.current_dir(&root).arg("--config").arg(root.join("deploy/configs/pendulum.toml")).arg("--run-dir").arg(&run).arg("--listen").arg(format!("127.0.0.1:{port}"));
+        for s in ["actors.local=0", "online.episodes=40", "offline.critic_steps=100", "offline.actor_steps=100", "eval.every=10", "eval.episodes=5", "checkpoint.every=5", "service.max_ahead_steps=200", "awet.early_termination=false"] {
+            cmd.arg("--set").arg(s);
+        }
+        cmd.arg("--set").arg(format!("demos.path=\"{}\"", dir.join("demos.npz").display()));
+        if resume {
+            cmd.arg("--resume");
+        }
+        Proc::spawn("learner", cmd)
+    };
+    let mut rng = rng();
+    let mut learner = start(false);
+    let url = format!("http://127.0.0.1:{port}");
+    let actors = [awet_tests::procs::actor(0, &url, "shm"), awet_tests::procs::actor(1, &url, "grpc")];
+    for k in 0..2 {
+        let at_least = newest(&run).map_or(10, |n| n + 5);
+        assert!(wait_then_pause(&mut learner, &run, at_least, &mut rng), "the run ended before kill {}:\n{}", k + 1, learner.log());
+        learner.kill();
+        learner = start(true);
+        learner.wait_for_line("resumed from", Duration::from_secs(60));
+    }
+    let (ok, _) = learner.finish(Duration::from_secs(300));
+    assert!(ok, "the resumed learner failed");
+    for a in actors {
+        let (ok, out) = a.finish(Duration::from_secs(60));
+        assert!(ok && out.contains("\"finished\":true"), "an actor did not finish: {out}");
+    }
+    let report = read_json(&run.join("report.json"));
+    assert_eq!((report["status"].as_str(), report["episodes"].as_u64()), (Some("done"), Some(40)), "{report}");
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(run.join("metrics.jsonl")).expect("metrics").lines().map(|l| serde_json::from_str(l).expect("a line")).collect();
+    assert_eq!(lines.len(), 40, "one metrics line per kept episode");
+    let mut stored = std::collections::BTreeMap::<u64, Vec<u64>>::new();
+    for l in &lines {
+        stored.entry(l["actor"].as_u64().expect("actor")).or_default().push(l["episode"].as_u64().expect("episode"));
+    }
+    let mut missing = 0;
+    for (actor, eps) in &mut stored {
+        eps.sort_unstable();
+        let n = eps.len();
+        eps.dedup();
+        assert_eq!(eps.len(), n, "actor {actor}: an episode stored twice: {eps:?}");
+        missing += eps.last().map_or(0, |&m| m + 1) - n as u64;
+    }
+    assert_eq!(Some(missing), report["lost_after_checkpoint"].as_u64().or(Some(0)), "episodes missing from the actors' sequences: {stored:?}");
+}

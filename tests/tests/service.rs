@@ -436,7 +436,10 @@ fn sigint_and_sigterm_stop_actors_and_the_learner_cleanly() {
     assert_eq!(metrics_lines(&run_dir) as u64, kept, "one metrics line per kept episode: {status}");
     assert_eq!(u(&status, "agent_buffer"), kept * T, "{status}");
     assert!(run_dir.join("policy.npz").exists(), "the policy was not written");
-    assert!(!run_dir.join("report.json").exists(), "a stopped run has no final evaluation");
+    // No final evaluation: the report says the run was interrupted, and a checkpoint is there
+    // to resume it from.
+    assert_eq!(read_json(&run_dir.join("report.json"))["status"], "interrupted");
+    assert!(awet_learner::checkpoint::list(&awet_learner::checkpoint::folder(&run_dir)).last().is_some(), "no checkpoint after the stop");
 }
 
 /// `--log-format json`: every line the learner writes to stderr is one JSON object with a level,

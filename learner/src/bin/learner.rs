@@ -102,11 +102,7 @@ fn main() -> ExitCode {
     let _run = tracing::info_span!("run", task = %cfg.task, seed = cfg.seed).entered();
     let result = match cfg.mode() {
         LearnerMode::InProcess => trainer::run(&cfg, &run_dir, cli.resume, &shutdown),
-        LearnerMode::Service if cli.resume => {
-            tracing::error!("--resume is built for the single-process trainer only (actors.local = 1); the service does not write checkpoints yet");
-            return ExitCode::from(64);
-        }
-        LearnerMode::Service => service::run(&cfg, &run_dir, &shutdown),
+        LearnerMode::Service => service::run(&cfg, &run_dir, cli.resume, &shutdown),
     };
     match result {
         Ok(_) | Err(TrainError::Stopped { .. }) => ExitCode::SUCCESS,

@@ -21,6 +21,8 @@ pub(super) type Evaluated = Result<(u64, u64, EvalReport), TrainError>;
 pub(super) struct Evaluator {
     to: Option<std::sync::mpsc::Sender<(u64, u64, MlpPolicy)>>,
     from: std::sync::mpsc::Receiver<Evaluated>,
+    /// Submitted and not yet returned.
+    in_flight: usize,
     thread: Option<std::thread::JoinHandle<()>>,
 }
 
@@ -47,20 +49,38 @@ impl Evaluator {
                 }
             })
             .map_err(TrainError::Thread)?;
-        Ok(Evaluator { to: Some(to), from, thread: Some(thread) })
+        Ok(Evaluator { to: Some(to), from, in_flight: 0, thread: Some(thread) })
     }
 
     /// Queues an evaluation of `policy`, taken after `updates` updates with `kept` episodes kept.
-    pub(super) fn submit(&self, kept: u64, updates: u64, policy: MlpPolicy) {
-        if let Some(to) = &self.to {
-            // A send fails only if the thread has ended, and then it has sent its error.
-            let _ = to.send((kept, updates, policy));
+    pub(super) fn submit(&mut self, kept: u64, updates: u64, policy: MlpPolicy) {
+        // A send fails only if the thread has ended, and then it has sent its error.
+        if let Some(to) = &self.to
+            && to.send((kept, updates, policy)).is_ok()
+        {
+            self.in_flight += 1;
         }
     }
 
     /// The evaluations finished since the last call.
-    pub(super) fn finished(&self) -> Vec<Evaluated> {
-        self.from.try_iter().collect()
+    pub(super) fn finished(&mut self) -> Vec<Evaluated> {
+        let done: Vec<Evaluated> = self.from.try_iter().collect();
+        self.in_flight = self.in_flight.saturating_sub(done.len());
+        done
+    }
+
+    /// Waits for every evaluation submitted so far and returns them (before a checkpoint, so
+    /// `eval.jsonl` holds all it asked for).
+    pub(super) fn drain(&mut self) -> Vec<Evaluated> {
+        let mut done = Vec::new();
+        while self.in_flight > 0 {
+            match self.from.recv() {
+                Ok(e) => done.push(e),
+                Err(_) => break,
+            }
+            self.in_flight -= 1;
+        }
+        done
     }
 
     /// Drops the queued evaluations without waiting (a run stopped on request): the thread

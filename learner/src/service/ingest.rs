@@ -90,7 +90,7 @@ impl State {
         // `through` cannot run far past what the learner has heard of.
         let bound = if !fresh {
             None
-        } else if through >= rec.next_episode.saturating_add(window) {
+        } else if !rec.resumed && through >= rec.next_episode.saturating_add(window) {
             Some(WireError::invalid("through_episode", format!("{through} is more than trust.episode_window ({window}) past the actor's next episode {}", rec.next_episode)))
         } else if rec.kept.saturating_add(rec.discarded).saturating_add(count) > through.saturating_add(1) {
             Some(WireError::invalid("count", format!("{count} more discarded, after {} kept and {} discarded, is more episodes than indices 0..={through} hold", rec.kept, rec.discarded)))
@@ -101,6 +101,11 @@ impl State {
             rec.rejected += 1;
             self.rejected += 1;
             return Err(IngestError::Malformed { actor, episode: through, source });
+        }
+        if rec.resumed && fresh {
+            rec.resumed = false;
+            let gap = (through + 1).saturating_sub(count).saturating_sub(rec.next_episode);
+            self.lost_after_checkpoint += gap;
         }
         rec.last_seen = Instant::now();
         rec.stopped |= last;
@@ -132,17 +137,17 @@ impl State {
         if let Some((t, v)) = r.rew.iter().enumerate().find(|&(_, &v)| v < floor) {
             return Some(WireError::invalid("rewards", format!("{v} at step {t} is below the task's floor {floor}")));
         }
-        if let Some(env) = &self.envelope {
-            if let Err(e) = env.check("observations", &r.obs).and_then(|()| env.check("next_observations", &r.next_obs)) {
-                return Some(e);
-            }
+        if let Some(env) = &self.envelope
+            && let Err(e) = env.check("observations", &r.obs).and_then(|()| env.check("next_observations", &r.next_obs))
+        {
+            return Some(e);
         }
         let rec = self.actors.get(&r.actor)?;
         if rec.received.contains(&r.episode) {
             return None;
         }
         let window = self.cfg.trust.episode_window;
-        if r.episode >= rec.next_episode.saturating_add(window) {
+        if !rec.resumed && r.episode >= rec.next_episode.saturating_add(window) {
             return Some(WireError::invalid("episode", format!("{} is more than trust.episode_window ({window}) past the actor's next episode {}", r.episode, rec.next_episode)));
         }
         let before = rec.kept.saturating_add(rec.discarded).saturating_add(r.discarded_since_last);
@@ -150,6 +155,19 @@ impl State {
             return Some(WireError::invalid("discarded_since_last", format!("{} more discarded, after {} kept and {} discarded, is more episodes than indices 0..{} hold", r.discarded_since_last, rec.kept, rec.discarded, r.episode)));
         }
         None
+    }
+
+    /// The first rollout of an actor restored from a checkpoint: the indices it skips past the
+    /// record's next episode (less the discards it reports) were run after the checkpoint.
+    pub(super) fn first_after_resume(&mut self, r: &Rollout) {
+        if let Some(rec) = self.actors.get_mut(&r.actor)
+            && rec.resumed
+            && !rec.received.contains(&r.episode)
+        {
+            rec.resumed = false;
+            let gap = r.episode.saturating_sub(r.discarded_since_last).saturating_sub(rec.next_episode);
+            self.lost_after_checkpoint += gap;
+        }
     }
 
     /// Counts the discards a rollout reports, once: when it first arrives (a resend of a stored

@@ -4,6 +4,7 @@ mod grpc;
 mod inbox;
 mod ingest;
 mod owner;
+mod resume;
 mod shm;
 mod state;
 
@@ -24,7 +25,7 @@ use crate::agent::Agent;
 use crate::buffer::Batch;
 use crate::config::Config;
 use crate::error::TrainError;
-use crate::offline::{early_termination, offline_stage, Offline, Phase};
+use crate::offline::{early_termination, offline_stage, Phase};
 use crate::report::{Report, Summary};
 use crate::rundir::{io_error, RunDir};
 
@@ -41,12 +42,16 @@ pub use owner::Owner;
 pub use state::{IngestLine, Refusal, MAX_ACTOR_ID};
 
 /// Runs the learner as a service: offline stage, serve, train until the budget is kept, write
-/// the run directory, tell the actors to stop. A requested `shutdown` ends the run early and
-/// cleanly (see [`finish_stopped`]) with [`TrainError::Stopped`].
-pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown) -> Result<Report, TrainError> {
+/// the run directory, tell the actors to stop. With `resume`, it continues the run in
+/// `run_dir` from its newest valid checkpoint instead (see [`resume`]). Checkpoints are written
+/// after the offline stage, every `checkpoint.every` kept episodes and on a requested stop. A
+/// requested `shutdown` ends the run early and cleanly (see [`finish_stopped`]) with
+/// [`TrainError::Stopped`].
+pub fn run(cfg: &Config, run_dir: &Path, resume: bool, shutdown: &Shutdown) -> Result<Report, TrainError> {
     let start = Instant::now();
     let _lock = crate::rundir::lock(run_dir)?;
-    let mut out = RunDir::create(cfg, run_dir, start)?;
+    let found = if resume { crate::rundir::to_resume(run_dir)? } else { None };
+    let fresh_out = if found.is_none() { Some(RunDir::create(cfg, run_dir, start)?) } else { None };
     let env = AnyEnv::new(cfg.task)?;
     let (obs_dim, act_dim) = (env.spec().obs_dim, env.spec().act_dim());
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
@@ -55,31 +60,60 @@ pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown) -> Result<Report, 
     let bound = service.bound;
     write_address(run_dir, bound)?;
     info!("serving on {bound} (gRPC{})", if cfg.service.shm { " and shared memory" } else { "" });
-
-    // The offline stage, with status served (its phases show); registration opens after it.
-    let Offline { expert, threshold, seconds: offline_seconds } =
-        info_span!("offline").in_scope(|| offline_stage(cfg, &mut agent, &mut rng, shutdown, &mut |p| owner.set_phase(p)))?;
-    let et = early_termination(cfg, expert.as_ref(), threshold, obs_dim);
-    owner.st.expert_len = expert.as_ref().map_or(0, |e| e.len());
-    owner.st.envelope = expert.as_ref().map(|d_e| ingest::Envelope::around(d_e, cfg.trust.obs_margin));
-    service.open(&mut owner, &agent.policy(), Assignment { early_termination: et, ..assignment(cfg, obs_dim, act_dim) });
+    let mut evaluator = Evaluator::spawn(cfg)?;
+    let (mut out, offline, mut looping, first_version) = match (found, fresh_out) {
+        (Some((path, c)), _) => {
+            let r = resume::restore(cfg, run_dir, &path, &c, &mut owner.st, &mut agent, &mut rng)?;
+            info!("resumed from {}: {} episodes kept, {} updates; policy versions go on from v{}", path.display(), owner.st.episodes_kept, agent.updates(), r.version);
+            (r.out, r.offline, r.looping, r.version)
+        }
+        (None, Some(out)) => {
+            // The offline stage, with status served (its phases show); registration opens after it.
+            let offline = info_span!("offline").in_scope(|| offline_stage(cfg, &mut agent, &mut rng, shutdown, &mut |p| owner.set_phase(p)))?;
+            if offline.expert.is_some() {
+                // Where the offline stage leaves the policy: the learning curve's first point, as
+                // in the single-process trainer (on the evaluator's thread, while the actors start).
+                evaluator.submit(0, agent.updates(), agent.policy());
+            }
+            (out, offline, resume::LoopState { next_eval: cfg.eval.every as u64, ..Default::default() }, 0)
+        }
+        (None, None) => unreachable!("a run directory is made when there is nothing to resume"),
+    };
+    let (expert, threshold, offline_seconds) = (offline.expert.as_ref(), offline.threshold, offline.seconds);
+    let et = early_termination(cfg, expert, threshold, obs_dim);
+    owner.st.expert_len = expert.map_or(0, |e| e.len());
+    owner.st.envelope = expert.map(|d_e| ingest::Envelope::around(d_e, cfg.trust.obs_margin));
+    service.open_at(&mut owner, &agent.policy(), Assignment { early_termination: et, ..assignment(cfg, obs_dim, act_dim) }, first_version, agent.updates());
+    // Restored shared-memory actors do not register again (their transport does not notice the
+    // restart): their rollout services are served from the start.
+    let shm_actors: Vec<u32> = owner.st.actors.iter().filter(|(_, r)| r.resumed && r.transport == awet_common::protocol::TransportKind::Shm).map(|(&id, _)| id).collect();
+    for id in shm_actors {
+        if let Err(e) = service.runtime.block_on(service.inbox.open_shm(id)) {
+            tracing::warn!("shared-memory actor {id} of the checkpoint: {e}");
+        }
+    }
+    let writer = crate::checkpoint::Writer::new(crate::checkpoint::folder(run_dir));
+    let budget = cfg.online.episodes as u64;
+    // Writes a checkpoint once the evaluations asked for so far are logged.
+    let checkpoint = |index: u64, out: &mut RunDir, owner: &mut Owner, evaluator: &mut Evaluator, agent: &Agent, rng: &ChaCha8Rng, looping: &resume::LoopState| -> Result<(), TrainError> {
+        for done in evaluator.drain() {
+            log_eval(owner, out, budget, done?)?;
+        }
+        let c = resume::snapshot(cfg, out, &owner.st, agent, rng, &offline, looping)?;
+        writer.submit(c, index);
+        Ok(())
+    };
+    if first_version == 0 {
+        checkpoint(0, &mut out, &mut owner, &mut evaluator, &agent, &rng, &looping)?;
+    }
     let broadcast = &mut service.broadcast;
+    broadcast.since = looping.weights_since;
 
     // The trainer loop: the one owner answers every message between updates.
     let _online = info_span!("online").entered();
     let mut eval_env = AnyEnv::new(cfg.task)?;
     let (mut batch_a, mut batch_e) = (Batch::default(), Batch::default());
     let t = cfg.online.episode_steps as u64;
-    let budget = cfg.online.episodes as u64;
-    let mut next_eval = cfg.eval.every as u64;
-    let mut sum = Summary::default();
-    let mut line_episode: Option<IngestLine> = None;
-    let evaluator = Evaluator::spawn(cfg)?;
-    if expert.is_some() {
-        // Where the offline stage leaves the policy: the learning curve's first point, as in
-        // the single-process trainer (on the evaluator's thread, while the actors start).
-        evaluator.submit(0, agent.updates(), agent.policy());
-    }
     loop {
         match owner.next_work(broadcast.since > 0) {
             Work::Update => {}
@@ -94,24 +128,28 @@ pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown) -> Result<Report, 
                 break;
             }
         }
-        agent.sample(&mut rng, &owner.st.d_a, expert.as_ref(), &mut batch_a, &mut batch_e);
+        agent.sample(&mut rng, &owner.st.d_a, expert, &mut batch_a, &mut batch_e);
         let m = agent.update(&batch_a, &batch_e);
-        sum.add(&m);
+        looping.sum.add(&m);
         broadcast.since += 1;
         let updates = agent.updates();
         // Lockstep publishes only when caught up: the actor's next episode uses all updates.
         if !cfg.service.lockstep && broadcast.since >= cfg.service.weights_every {
             broadcast.next(&mut owner, &agent.policy(), updates);
         }
-        owner.st.record_update(updates, m, &mut line_episode);
+        owner.st.record_update(updates, m, &mut looping.line_episode);
         owner.publish();
         // The episode whose updates are now complete is logged.
-        if let Some(ep) = line_episode.take_if(|ep| updates >= owner.st.update_target(ep.kept_index * t)) {
+        if let Some(ep) = looping.line_episode.take_if(|ep| updates >= owner.st.update_target(ep.kept_index * t)) {
             let kept_index = ep.kept_index;
-            out.metric(&metrics_line(&std::mem::take(&mut sum), ep, updates, out.elapsed()))?;
-            if kept_index >= next_eval && kept_index < budget {
-                next_eval += cfg.eval.every as u64;
+            out.metric(&metrics_line(&std::mem::take(&mut looping.sum), ep, updates, out.elapsed()))?;
+            if kept_index >= looping.next_eval && kept_index < budget {
+                looping.next_eval += cfg.eval.every as u64;
                 evaluator.submit(kept_index, updates, agent.policy());
+            }
+            if kept_index % cfg.checkpoint.every as u64 == 0 && kept_index < budget {
+                looping.weights_since = broadcast.since;
+                checkpoint(kept_index, &mut out, &mut owner, &mut evaluator, &agent, &rng, &looping)?;
             }
         }
         for done in evaluator.finished() {
@@ -120,15 +158,19 @@ pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown) -> Result<Report, 
     }
     let stopped = owner.st.stop_requested;
     if stopped {
+        // What a resumed run continues from: the episodes stored but not yet logged stay in it.
+        looping.weights_since = broadcast.since;
+        checkpoint(owner.st.episodes_kept, &mut out, &mut owner, &mut evaluator, &agent, &rng, &looping)?;
         evaluator.abandon();
     } else {
         for done in evaluator.finish() {
             log_eval(&mut owner, &mut out, budget, done?)?;
         }
     }
+    writer.finish();
     // Episodes whose updates finished with the last one.
-    if let Some(ep) = line_episode.take() {
-        out.metric(&metrics_line(&sum, ep, agent.updates(), out.elapsed()))?;
+    if let Some(ep) = looping.line_episode.take() {
+        out.metric(&metrics_line(&looping.sum, ep, agent.updates(), out.elapsed()))?;
     }
     for ep in std::mem::take(&mut owner.st.pending) {
         out.metric(&metrics_line(&Summary::default(), ep, agent.updates(), out.elapsed()))?;
@@ -136,7 +178,17 @@ pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown) -> Result<Report, 
 
     let mut policy = agent.policy();
     out.save_policy(&policy)?;
+    let counts = |r: Report, owner: &Owner| Report {
+        episodes: owner.st.episodes_kept as usize,
+        discarded: owner.st.episodes_discarded as usize,
+        updates: agent.updates(),
+        s_th: threshold,
+        offline_seconds,
+        lost_after_checkpoint: owner.st.lost_after_checkpoint,
+        ..r
+    };
     if stopped {
+        out.finish(counts(Report { status: crate::report::Status::Interrupted, ..Report::from_eval(cfg, &awet_common::eval::EvalReport::default()) }, &owner))?;
         return finish_stopped(service, owner, &mut out, &policy, agent.updates());
     }
     let fin = evaluate(&mut eval_env, &mut policy, cfg.eval.episodes, cfg.seed);
@@ -146,14 +198,7 @@ pub fn run(cfg: &Config, run_dir: &Path, shutdown: &Shutdown) -> Result<Report, 
     out.eval(kept as usize, agent.updates(), &fin)?;
     broadcast.send(&policy, broadcast.version + 1, agent.updates(), true);
     owner.wait_for_goodbyes(GOODBYES);
-    let report = out.finish(Report {
-        episodes: kept as usize,
-        discarded: discarded as usize,
-        updates: agent.updates(),
-        s_th: threshold,
-        offline_seconds,
-        ..Report::from_eval(cfg, &fin)
-    })?;
+    let report = out.finish(counts(Report::from_eval(cfg, &fin), &owner))?;
     write_status(&owner, run_dir)?;
     info!(
         "done: {kept} episodes kept, {discarded} discarded by actors; success {:.0}%, return {:.2}; {:.0} s; run directory {}",
@@ -257,7 +302,15 @@ impl Service {
 
     /// Publishes the first policy (version 0) and opens registration with `assignment`.
     pub fn open(&mut self, owner: &mut Owner, policy: &MlpPolicy, assignment: Assignment) {
-        if !self.broadcast.send(policy, 0, 0, false) {
+        self.open_at(owner, policy, assignment, 0, 0);
+    }
+
+    /// [`Service::open`] with the policy published as `version` after `updates` updates (a
+    /// resumed run).
+    fn open_at(&mut self, owner: &mut Owner, policy: &MlpPolicy, assignment: Assignment, version: u64, updates: u64) {
+        self.broadcast.version = version;
+        owner.st.version = version;
+        if !self.broadcast.send(policy, version, updates, false) {
             tracing::error!("the offline stage left a policy with a non-finite weight: not broadcast, actors get no weights");
         }
         owner.st.phase = Phase::Online;

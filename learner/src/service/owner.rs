@@ -148,6 +148,7 @@ impl Owner {
             let _ = reply.send(Err(IngestError::Malformed { actor, episode, source }));
             return;
         }
+        self.st.first_after_resume(&r);
         self.st.arrived(&r);
         match self.st.admit(&r) {
             Admission::Held => self.held = Some((r, reply)),

@@ -7,7 +7,7 @@ use std::collections::{BTreeMap, HashSet, VecDeque};
 use std::time::{Duration, Instant};
 
 use awet_common::protocol::{ActorStatus, Assignment, Registration, Shape, Status, TransportKind, WireError};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use tracing::{info, warn};
 
 use crate::agent::UpdateMetrics;
@@ -34,11 +34,14 @@ pub(super) struct ActorRecord {
     pub(super) next_episode: u64,
     /// The last episode index a Discarded report covered.
     pub(super) discards_through: Option<u64>,
+    /// Restored from a checkpoint and not heard from since: its first message may skip the
+    /// episodes it ran after the checkpoint (see `resume`).
+    pub(super) resumed: bool,
 }
 
 /// One ingested episode, waiting for its updates to be logged (the first fields of its
 /// `metrics.jsonl` line).
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct IngestLine {
     pub kept_index: u64,
     pub actor: u32,
@@ -132,6 +135,9 @@ pub(super) struct State {
     pub(super) idle_warned: bool,
     /// The observations accepted (from D_E, once the offline stage has built it).
     pub(super) envelope: Option<super::ingest::Envelope>,
+    /// Episode indices the actors ran after the checkpoint a resumed run started from, which
+    /// it does not have (stored or discarded before the crash; see `resume`).
+    pub(super) lost_after_checkpoint: u64,
     pub(super) rate: VecDeque<(Instant, u64)>,
     pub(super) done: bool,
     /// A stop was requested (SIGINT, SIGTERM): the trainer loop ends at its next step.
@@ -165,6 +171,7 @@ impl State {
             last_heard: Instant::now(),
             idle_warned: false,
             envelope: None,
+            lost_after_checkpoint: 0,
             rate: VecDeque::new(),
             done: false,
             stop_requested: false,
@@ -207,6 +214,7 @@ impl State {
             received: HashSet::new(),
             next_episode: 0,
             discards_through: None,
+            resumed: false,
         });
         rec.transport = transport;
         rec.last_seen = Instant::now();
@@ -259,6 +267,7 @@ impl State {
             abandoned: self.abandoned,
             withheld_policies: self.withheld,
             skipped_updates: self.skipped_updates,
+            lost_after_checkpoint: self.lost_after_checkpoint,
             idle_seconds: if self.assignment.is_some() && !self.done { now.duration_since(self.last_heard).as_secs_f64() } else { 0.0 },
             episode_budget: self.cfg.online.episodes as u64,
             wall_seconds: self.start.elapsed().as_secs_f64(),
