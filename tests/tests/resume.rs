@@ -228,4 +228,7 @@ fn a_service_learner_killed_twice_is_resumed_and_its_actors_go_on() {
         missing += eps.last().map_or(0, |&m| m + 1) - n as u64;
     }
     assert_eq!(Some(missing), report["lost_after_checkpoint"].as_u64().or(Some(0)), "episodes missing from the actors' sequences: {stored:?}");
+    // Every evaluation asked for is logged once, the ones in flight at a checkpoint too.
+    let evals: Vec<u64> = std::fs::read_to_string(run.join("eval.jsonl")).expect("eval.jsonl").lines().map(|l| serde_json::from_str::<serde_json::Value>(l).expect("a line")["episodes_kept"].as_u64().expect("episodes_kept")).collect();
+    assert_eq!(evals, [0, 10, 20, 30, 40], "eval.jsonl");
 }

@@ -21,8 +21,8 @@ pub(super) type Evaluated = Result<(u64, u64, EvalReport), TrainError>;
 pub(super) struct Evaluator {
     to: Option<std::sync::mpsc::Sender<(u64, u64, MlpPolicy)>>,
     from: std::sync::mpsc::Receiver<Evaluated>,
-    /// Submitted and not yet returned.
-    in_flight: usize,
+    /// Submitted and not yet returned, oldest first (they finish in order).
+    in_flight: std::collections::VecDeque<(u64, u64, MlpPolicy)>,
     thread: Option<std::thread::JoinHandle<()>>,
 }
 
@@ -49,38 +49,30 @@ impl Evaluator {
                 }
             })
             .map_err(TrainError::Thread)?;
-        Ok(Evaluator { to: Some(to), from, in_flight: 0, thread: Some(thread) })
+        Ok(Evaluator { to: Some(to), from, in_flight: std::collections::VecDeque::new(), thread: Some(thread) })
     }
 
     /// Queues an evaluation of `policy`, taken after `updates` updates with `kept` episodes kept.
     pub(super) fn submit(&mut self, kept: u64, updates: u64, policy: MlpPolicy) {
         // A send fails only if the thread has ended, and then it has sent its error.
         if let Some(to) = &self.to
-            && to.send((kept, updates, policy)).is_ok()
+            && to.send((kept, updates, policy.clone())).is_ok()
         {
-            self.in_flight += 1;
+            self.in_flight.push_back((kept, updates, policy));
         }
     }
 
     /// The evaluations finished since the last call.
     pub(super) fn finished(&mut self) -> Vec<Evaluated> {
         let done: Vec<Evaluated> = self.from.try_iter().collect();
-        self.in_flight = self.in_flight.saturating_sub(done.len());
+        self.in_flight.drain(..done.len().min(self.in_flight.len()));
         done
     }
 
-    /// Waits for every evaluation submitted so far and returns them (before a checkpoint, so
-    /// `eval.jsonl` holds all it asked for).
-    pub(super) fn drain(&mut self) -> Vec<Evaluated> {
-        let mut done = Vec::new();
-        while self.in_flight > 0 {
-            match self.from.recv() {
-                Ok(e) => done.push(e),
-                Err(_) => break,
-            }
-            self.in_flight -= 1;
-        }
-        done
+    /// The evaluations asked for and not yet returned (a checkpoint keeps them, and a resumed
+    /// run asks for them again: an evaluation is deterministic).
+    pub(super) fn in_flight(&self) -> impl Iterator<Item = &(u64, u64, MlpPolicy)> {
+        self.in_flight.iter()
     }
 
     /// Drops the queued evaluations without waiting (a run stopped on request): the thread

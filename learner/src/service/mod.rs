@@ -65,6 +65,9 @@ pub fn run(cfg: &Config, run_dir: &Path, resume: bool, shutdown: &Shutdown) -> R
         (Some((path, c)), _) => {
             let r = resume::restore(cfg, run_dir, &path, &c, &mut owner.st, &mut agent, &mut rng)?;
             info!("resumed from {}: {} episodes kept, {} updates; policy versions go on from v{}", path.display(), owner.st.episodes_kept, agent.updates(), r.version);
+            for (kept, updates, policy) in r.evaluations {
+                evaluator.submit(kept, updates, policy);
+            }
             (r.out, r.offline, r.looping, r.version)
         }
         (None, Some(out)) => {
@@ -96,10 +99,13 @@ pub fn run(cfg: &Config, run_dir: &Path, resume: bool, shutdown: &Shutdown) -> R
     let budget = cfg.online.episodes as u64;
     // Writes a checkpoint once the evaluations asked for so far are logged.
     let checkpoint = |index: u64, out: &mut RunDir, owner: &mut Owner, evaluator: &mut Evaluator, agent: &Agent, rng: &ChaCha8Rng, looping: &resume::LoopState| -> Result<(), TrainError> {
-        for done in evaluator.drain() {
+        let t0 = Instant::now();
+        for done in evaluator.finished() {
             log_eval(owner, out, budget, done?)?;
         }
-        let c = resume::snapshot(cfg, out, &owner.st, agent, rng, &offline, looping)?;
+        let waiting: Vec<_> = evaluator.in_flight().collect();
+        let c = resume::snapshot(cfg, out, &owner.st, agent, rng, &offline, looping, &waiting)?;
+        tracing::debug!("checkpoint {index}: {:.1} ms of snapshot, {} evaluations in flight kept", 1e3 * t0.elapsed().as_secs_f64(), waiting.len());
         writer.submit(c, index);
         Ok(())
     };

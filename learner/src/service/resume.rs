@@ -19,6 +19,7 @@
 use std::collections::{BTreeMap, VecDeque};
 use std::time::Instant;
 
+use awet_common::mlp::MlpPolicy;
 use awet_common::protocol::TransportKind;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -53,6 +54,9 @@ struct SavedActor {
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub(super) struct LoopState {
     pub(super) sum: Summary,
+    /// The evaluations asked for and not yet logged: (kept episodes, updates); their policies
+    /// are tensors `evals/K/LAYER/weight|bias`.
+    pub(super) evaluations: Vec<(u64, u64)>,
     pub(super) line_episode: Option<IngestLine>,
     pub(super) next_eval: u64,
     pub(super) weights_since: usize,
@@ -87,13 +91,25 @@ pub(super) struct Restored {
     pub(super) out: RunDir,
     pub(super) offline: Offline,
     pub(super) looping: LoopState,
+    /// The evaluations the checkpoint was waiting for, to ask for again.
+    pub(super) evaluations: Vec<(u64, u64, MlpPolicy)>,
     /// The version the resumed learner publishes first.
     pub(super) version: u64,
 }
 
-/// The state of a service run between two updates, as a checkpoint.
-pub(super) fn snapshot(cfg: &Config, out: &mut RunDir, st: &State, agent: &Agent, rng: &ChaCha8Rng, offline: &Offline, looping: &LoopState) -> Result<Checkpoint, TrainError> {
+/// The state of a service run between two updates, as a checkpoint, with the evaluations in
+/// flight.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn snapshot(cfg: &Config, out: &mut RunDir, st: &State, agent: &Agent, rng: &ChaCha8Rng, offline: &Offline, looping: &LoopState, evaluations: &[&(u64, u64, MlpPolicy)]) -> Result<Checkpoint, TrainError> {
     let mut tensors = Tensors::default();
+    let mut looping = looping.clone();
+    looping.evaluations = evaluations.iter().map(|(k, u, _)| (*k, *u)).collect();
+    for (i, (_, _, p)) in evaluations.iter().enumerate() {
+        for (l, d) in p.layers.iter().enumerate() {
+            tensors.put_f32(format!("evals/{i}/{l}/weight"), &[d.input, d.output], &d.weight);
+            tensors.put_f32(format!("evals/{i}/{l}/bias"), &[d.output], &d.bias);
+        }
+    }
     let core = Core::save(KIND, cfg, out, Parts { agent, rng, d_a: &st.d_a, offline }, &mut tensors)?;
     let actors = st
         .actors
@@ -119,7 +135,7 @@ pub(super) fn snapshot(cfg: &Config, out: &mut RunDir, st: &State, agent: &Agent
         lost_after_checkpoint: st.lost_after_checkpoint,
         actors,
         pending: st.pending.clone(),
-        looping: looping.clone(),
+        looping,
     };
     let state = serde_json::to_value(&saved).map_err(|e| TrainError::Resume(format!("checkpoint state: {e}")))?;
     Ok(Checkpoint { tensors, state })
@@ -163,5 +179,15 @@ pub(super) fn restore(cfg: &Config, run_dir: &std::path::Path, path: &std::path:
     let per_interval = (cfg.checkpoint.every as f64 * cfg.online.episode_steps as f64 * cfg.online.updates_per_step).ceil() as u64;
     let version = s.version + per_interval + 2;
     st.version = version;
-    Ok(Restored { out, offline, looping: s.looping, version })
+    let mut evaluations = Vec::new();
+    for (i, &(kept, updates)) in s.looping.evaluations.iter().enumerate() {
+        let mut layers = Vec::new();
+        while let Ok((shape, w)) = c.tensors.f32(&format!("evals/{i}/{}/weight", layers.len())) {
+            let (_, b) = c.tensors.f32(&format!("evals/{i}/{}/bias", layers.len()))?;
+            layers.push((shape, w, b));
+        }
+        let policy = MlpPolicy::from_layers(layers);
+        evaluations.push((kept, updates, if cfg.algo == crate::config::Algo::Sac { policy.into_gaussian() } else { policy }));
+    }
+    Ok(Restored { out, offline, looping: s.looping, evaluations, version })
 }
