@@ -536,3 +536,31 @@ fn undecodable_grpc_messages_are_answered_and_counted() {
     l.wait_for("a good rollout stored after them", |s| s.episodes_kept == 1);
     l.end();
 }
+
+/// gRPC alone: a message with no content (no rollout, no discard report) names no actor. It is
+/// answered with `INVALID_ARGUMENT` and counted as rejected, against no actor (it used to be
+/// counted as actor 0's).
+#[test]
+fn an_empty_grpc_message_is_refused_against_no_actor() {
+    use awet_proto::v1 as pb;
+    use awet_proto::v1::learner_client::LearnerClient;
+
+    let l = Learner::start();
+    let mut actor = l.transport(TransportKind::Grpc, 0);
+    let code = l.rt.block_on(async {
+        let mut client = LearnerClient::connect(l.url.clone()).await.expect("connect");
+        match client.submit_rollouts(tokio_stream::iter(vec![pb::ActorMessage { kind: None }])).await {
+            Ok(resp) => match resp.into_inner().message().await {
+                Err(s) => s.code(),
+                Ok(a) => panic!("the empty message got {a:?}"),
+            },
+            Err(s) => s.code(),
+        }
+    });
+    assert_eq!(code, tonic::Code::InvalidArgument);
+    let s = l.wait_for("the empty message counted", |s| s.rejected == 1);
+    assert_eq!(actor_status(&s, 0).rejected, 0, "counted against actor 0");
+    assert_eq!(actor.ship(&rollout(l.dims, 0, 0)), Ok(Flow::Continue));
+    l.wait_for("a good rollout stored after it", |s| s.episodes_kept == 1);
+    l.end();
+}
