@@ -61,6 +61,11 @@ impl Core {
         })
     }
 
+    /// The config of the run that wrote this checkpoint (read from `path`).
+    pub fn written_with(&self, path: &Path) -> Result<Config, TrainError> {
+        toml::from_str(&self.config).map_err(|e| TrainError::Resume(format!("{}: its config: {e}", path.display())))
+    }
+
     /// Restores this core (of the checkpoint at `path`, written by learner `kind` for a config
     /// that may differ from `cfg` only in the safe fields) into `agent`, `rng` and `d_a`, and
     /// reopens the run directory where it left off; returns it and what the offline stage left.
@@ -69,7 +74,7 @@ impl Core {
         if self.kind != kind {
             return Err(TrainError::Resume(format!("{} is a checkpoint of the {} learner, not the {kind} this config runs (actors.local)", path.display(), self.kind)));
         }
-        let old: Config = toml::from_str(&self.config).map_err(|e| TrainError::Resume(format!("{}: its config: {e}", path.display())))?;
+        let old = self.written_with(path)?;
         let changed = cfg.unsafe_changes(&old);
         if !changed.is_empty() {
             return Err(TrainError::ConfigChanged(changed));

@@ -176,7 +176,9 @@ pub(super) fn restore(cfg: &Config, run_dir: &std::path::Path, path: &std::path:
     st.updates = agent.updates();
     st.expert_len = offline.expert.as_ref().map_or(0, ExpertBuffer::len);
     // Past every version published since the checkpoint (see the module's documentation).
-    let per_interval = (cfg.checkpoint.every as f64 * cfg.online.episode_steps as f64 * cfg.online.updates_per_step).ceil() as u64;
+    // The crashed run checkpointed at its own interval (`checkpoint.every` may change on resume).
+    let every = s.core.written_with(path)?.checkpoint.every.max(cfg.checkpoint.every);
+    let per_interval = (every as f64 * cfg.online.episode_steps as f64 * cfg.online.updates_per_step).ceil() as u64;
     let version = s.version + per_interval + 2;
     st.version = version;
     let mut evaluations = Vec::new();
