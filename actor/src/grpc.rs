@@ -5,14 +5,14 @@
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use awet_common::protocol::{ActorMessage, Assignment, Discarded, Registration, Rollout, Shape, TransportKind, Weights};
+use awet_common::protocol::{ActorMessage, Assignment, Discarded, Registration, Rollout, SessionKey, Shape, TransportKind, Weights};
 use awet_proto::v1 as pb;
 use awet_proto::auth::Bearer;
 use awet_proto::v1::learner_client::LearnerClient;
 use tokio::runtime::Handle;
 use tokio::sync::{mpsc, Notify};
 use tonic::service::interceptor::InterceptedService;
-use tonic::transport::{Channel, Endpoint};
+use tonic::transport::{Channel, ClientTlsConfig, Endpoint};
 
 use crate::transport::{Flow, Transport};
 use tracing::warn;
@@ -20,17 +20,33 @@ use tracing::warn;
 /// The largest message either side accepts, matching the learner's default.
 pub const MAX_MESSAGE: usize = 16 * 1024 * 1024;
 
-/// Where the learner is, and the credential every call to it carries.
+/// Where the learner is, the credential every call to it carries, and (for an `https://`
+/// learner) the TLS config that checks its certificate.
 #[derive(Debug, Clone)]
 pub struct LearnerAddr {
     pub url: String,
     pub auth: Bearer,
+    pub tls: Option<ClientTlsConfig>,
 }
 
 impl From<&str> for LearnerAddr {
-    /// A learner that takes calls without a token.
+    /// A plain-HTTP learner that takes calls without a token.
     fn from(url: &str) -> Self {
-        LearnerAddr { url: url.to_owned(), auth: Bearer::default() }
+        LearnerAddr { url: url.to_owned(), auth: Bearer::default(), tls: None }
+    }
+}
+
+impl LearnerAddr {
+    /// The address as the command line gives it: the URL, the token (from `token_file` or
+    /// `AWET_TOKEN`) and the TLS files (required for `https://`, refused for `http://`).
+    pub fn from_flags(url: &str, token_file: Option<&std::path::Path>, tls: &awet_proto::tls::ClientFiles) -> Result<LearnerAddr, String> {
+        let auth = awet_proto::auth::read_token(token_file).and_then(|t| Bearer::new(t.as_deref()))?;
+        Ok(LearnerAddr { url: url.to_owned(), auth, tls: tls.config(url)? })
+    }
+
+    /// An endpoint for the learner (TLS set up when the address has it).
+    pub fn endpoint(&self) -> Result<Endpoint, String> {
+        awet_proto::tls::endpoint(&self.url, self.tls.as_ref())
     }
 }
 
@@ -40,7 +56,7 @@ pub type Client = LearnerClient<InterceptedService<Channel, Bearer>>;
 /// Connects to the learner, retrying with backoff (0.1 s doubling to 2 s) for up to `patience`.
 pub async fn connect(to: &LearnerAddr, patience: Duration) -> Result<Client, String> {
     let url = &to.url;
-    let endpoint = Endpoint::from_shared(url.to_owned()).map_err(|e| format!("learner URL {url}: {e}"))?.connect_timeout(Duration::from_secs(2))
+    let endpoint = to.endpoint()?.connect_timeout(Duration::from_secs(2))
         // A connection that stops answering pings is dropped, so a subscription cannot hang on it.
         .http2_keep_alive_interval(Duration::from_secs(10))
         .keep_alive_timeout(Duration::from_secs(20));
@@ -57,13 +73,16 @@ pub async fn connect(to: &LearnerAddr, patience: Duration) -> Result<Client, Str
     }
 }
 
-/// Registers, retrying while the learner is unreachable or still in its offline stage; the
-/// reply is checked ([`Assignment`]'s conversion) before anything uses it.
-pub async fn register(to: &LearnerAddr, actor_id: u32, transport: TransportKind, patience: Duration) -> Result<(Client, Assignment), String> {
+/// Registers, retrying while the learner is unreachable or still in its offline stage, or
+/// while another session holds the id (until that one lapses); `previous`: the session this
+/// actor held, which lets it back in at once. The reply is checked ([`Assignment`]'s
+/// conversion) before anything uses it.
+pub async fn register(to: &LearnerAddr, actor_id: u32, transport: TransportKind, previous: Option<SessionKey>, patience: Duration) -> Result<(Client, Assignment), String> {
     let url = &to.url;
     let start = tokio::time::Instant::now();
     let mut wait = Duration::from_millis(100);
-    let request = pb::RegisterRequest::from(&Registration { actor: actor_id, transport });
+    let request = pb::RegisterRequest::from(&Registration { actor: actor_id, transport, previous });
+    let mut warned = false;
     loop {
         let left = patience.saturating_sub(start.elapsed());
         let mut client = connect(to, left).await?;
@@ -73,6 +92,11 @@ pub async fn register(to: &LearnerAddr, actor_id: u32, transport: TransportKind,
                 return Ok((client, assigned));
             }
             Err(s) if matches!(s.code(), tonic::Code::Unavailable | tonic::Code::Unknown) && start.elapsed() < patience => {}
+            Err(s) if s.code() == tonic::Code::AlreadyExists && start.elapsed() < patience => {
+                if !std::mem::replace(&mut warned, true) {
+                    warn!("{}; waiting", s.message());
+                }
+            }
             Err(s) => return Err(format!("registering with {url}: {}", s.message())),
         }
         tokio::time::sleep(wait).await;
@@ -218,6 +242,8 @@ pub struct GrpcTransport {
     patience: Duration,
     stream: Option<Stream>,
     weights: WeightsFeed,
+    /// The current session's key: every message carries it, and a re-registration presents it.
+    session: SessionKey,
 }
 
 impl std::fmt::Debug for GrpcTransport {
@@ -227,23 +253,26 @@ impl std::fmt::Debug for GrpcTransport {
 }
 
 impl GrpcTransport {
-    pub fn new(handle: Handle, to: &LearnerAddr, actor_id: u32, weights: WeightsFeed, patience: Duration) -> Self {
-        GrpcTransport { handle, to: to.clone(), actor_id, patience, stream: None, weights }
+    /// The transport of the session `assigned` (the reply to this actor's registration).
+    pub fn new(handle: Handle, to: &LearnerAddr, actor_id: u32, assigned: &Assignment, weights: WeightsFeed, patience: Duration) -> Self {
+        GrpcTransport { handle, to: to.clone(), actor_id, patience, stream: None, weights, session: assigned.session }
     }
 
     fn open(&mut self) -> Result<(), String> {
-        let (to, id, patience) = (self.to.clone(), self.actor_id, self.patience);
-        let stream = self.handle.block_on(async move {
-            let (mut client, _) = register(&to, id, TransportKind::Grpc, patience).await?;
+        let (to, id, patience, previous) = (self.to.clone(), self.actor_id, self.patience, self.session);
+        let (stream, session) = self.handle.block_on(async move {
+            let (mut client, assigned) = register(&to, id, TransportKind::Grpc, Some(previous), patience).await?;
             let (tx, rx) = mpsc::channel(2);
             let acks = client
                 .submit_rollouts(tokio_stream::wrappers::ReceiverStream::new(rx))
                 .await
                 .map_err(|s| format!("opening the rollout stream: {}", s.message()))?
                 .into_inner();
-            Ok::<_, String>(Stream { tx, acks })
+            Ok::<_, String>((Stream { tx, acks }, assigned.session))
         })?;
         self.stream = Some(stream);
+        // A learner that lost the session (it started over) gives a new one.
+        self.session = session;
         Ok(())
     }
 
@@ -258,7 +287,9 @@ impl GrpcTransport {
                 return Err(e);
             }
             let Some(stream) = self.stream.as_mut() else { continue };
-            let msg2 = msg.clone();
+            // Sealed with the session of this attempt (a re-registration may have begun another).
+            let mut msg2 = msg.clone();
+            msg2.session = self.session.to_bytes();
             let result = self.handle.block_on(async {
                 stream.tx.send(msg2).await.map_err(|_| None)?;
                 match stream.acks.message().await {
@@ -274,7 +305,7 @@ impl GrpcTransport {
                 Ok(ack) if ack.done => return Ok(Flow::Done),
                 Ok(ack) if ack.accepted => return Ok(Flow::Continue),
                 Ok(ack) => return Err(format!("learner rejected the rollout: {}", ack.reason)),
-                Err(Some(s)) if matches!(s.code(), tonic::Code::InvalidArgument | tonic::Code::FailedPrecondition) => {
+                Err(Some(s)) if matches!(s.code(), tonic::Code::InvalidArgument | tonic::Code::FailedPrecondition | tonic::Code::PermissionDenied) => {
                     return Err(format!("learner rejected the rollout: {}", s.message()));
                 }
                 Err(_) => {
@@ -293,7 +324,7 @@ impl GrpcTransport {
 
 impl Transport for GrpcTransport {
     fn ship(&mut self, r: &Rollout) -> Result<Flow, String> {
-        self.send(pb::ActorMessage { kind: Some(pb::actor_message::Kind::Rollout(r.into())) })
+        self.send(pb::ActorMessage { kind: Some(pb::actor_message::Kind::Rollout(r.into())), session: self.session.to_bytes() })
     }
 
     fn report(&mut self, d: &Discarded) -> Result<Flow, String> {
@@ -301,7 +332,7 @@ impl Transport for GrpcTransport {
             // The learner may be gone already: do not wait long for it.
             self.patience = self.patience.min(Duration::from_secs(3));
         }
-        self.send(pb::ActorMessage::from(&ActorMessage::Discarded(*d)))
+        self.send(pb::ActorMessage::sealed(&ActorMessage::Discarded(*d), self.session))
     }
 
     fn poll_weights(&mut self) -> Option<Weights> {

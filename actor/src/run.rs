@@ -49,7 +49,7 @@ pub fn join(learner: &LearnerAddr, actor_id: u32, kind: Kind, max_episodes: Opti
     let _actor = info_span!("actor", id = actor_id, transport = name).entered();
     let registered = rt.block_on(async {
         tokio::select! {
-            r = register(learner, actor_id, kind, patience) => Some(r),
+            r = register(learner, actor_id, kind, None, patience) => Some(r),
             () = shutdown.wait() => None,
         }
     });
@@ -62,7 +62,7 @@ pub fn join(learner: &LearnerAddr, actor_id: u32, kind: Kind, max_episodes: Opti
     let mut transport: Box<dyn Transport> = match kind {
         Kind::Grpc => {
             let feed = spawn_weights(rt.handle(), learner.clone(), actor_id, assigned.shape, patience);
-            Box::new(GrpcTransport::new(rt.handle().clone(), learner, actor_id, feed, patience))
+            Box::new(GrpcTransport::new(rt.handle().clone(), learner, actor_id, &assigned, feed, patience))
         }
         Kind::Shm => Box::new(ShmTransport::open(&assigned, patience)?),
     };

@@ -4,7 +4,7 @@
 
 use std::time::{Duration, Instant};
 
-use awet_common::protocol::{Assignment, Discarded, Rollout, Shape, Weights};
+use awet_common::protocol::{Assignment, Discarded, Rollout, SessionKey, Shape, Weights};
 use awet_proto::shm::{self, RolloutHeader};
 use iceoryx2::prelude::*;
 use tracing::warn;
@@ -22,6 +22,8 @@ pub struct ShmTransport {
     done: bool,
     buffer: Vec<f32>,
     patience: Duration,
+    /// The session registration gave; every sample carries it.
+    session: SessionKey,
 }
 
 impl std::fmt::Debug for ShmTransport {
@@ -46,7 +48,7 @@ impl ShmTransport {
         let rollouts = shm::actor_rollouts(&node, &services.rollouts, len, patience)?;
         let ready = shm::actor_ready(&node, &services.ready)?;
         let weights = shm::actor_weights(&node, &services.weights)?;
-        Ok(ShmTransport { _node: node, rollouts, ready, weights, shape, done: false, buffer: Vec::new(), patience })
+        Ok(ShmTransport { _node: node, rollouts, ready, weights, shape, done: false, buffer: Vec::new(), patience, session: assigned.session })
     }
 
     /// Sends one sample, and again until the learner's subscriber has it: a send that reached
@@ -78,13 +80,13 @@ impl ShmTransport {
 
 impl Transport for ShmTransport {
     fn ship(&mut self, r: &Rollout) -> Result<Flow, String> {
-        let header = shm::rollout_sample(r, &mut self.buffer);
+        let header = shm::rollout_sample(r, self.session, &mut self.buffer);
         self.send(header)
     }
 
     fn report(&mut self, d: &Discarded) -> Result<Flow, String> {
         self.buffer.clear();
-        self.send(shm::discarded_header(d))
+        self.send(shm::discarded_header(d, self.session))
     }
 
     fn poll_weights(&mut self) -> Option<Weights> {

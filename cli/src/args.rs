@@ -174,6 +174,15 @@ pub struct StatusArgs {
     /// A file whose first line is the learner's bearer token (default: the AWET_TOKEN variable).
     #[arg(long)]
     pub token_file: Option<std::path::PathBuf>,
+    /// The CA (PEM) that signed an https:// learner's certificate.
+    #[arg(long)]
+    pub tls_ca: Option<std::path::PathBuf>,
+    /// A client certificate (PEM), for a learner that requires one (mTLS; with --tls-key).
+    #[arg(long, requires = "tls_key")]
+    pub tls_cert: Option<std::path::PathBuf>,
+    /// The private key of --tls-cert (PEM).
+    #[arg(long, requires = "tls_cert")]
+    pub tls_key: Option<std::path::PathBuf>,
     /// Print one JSON object instead of a table.
     #[arg(long)]
     pub json: bool,

@@ -1,4 +1,4 @@
-//! `awet status --learner URL [--token-file F] [--json]`.
+//! `awet status --learner URL [--token-file F] [--tls-ca CA [--tls-cert C --tls-key K]] [--json]`.
 
 use std::time::Duration;
 
@@ -11,8 +11,10 @@ use crate::args::StatusArgs;
 use crate::{usage, Failure};
 
 pub fn status(a: StatusArgs) -> Result<(), Failure> {
-    let endpoint = tonic::transport::Endpoint::from_shared(a.learner.clone())
-        .map_err(|e| usage(anyhow::anyhow!("--learner {}: {e}", a.learner)))?
+    let files = awet_proto::tls::ClientFiles { ca: a.tls_ca.clone(), cert: a.tls_cert.clone(), key: a.tls_key.clone() };
+    let tls = files.config(&a.learner).map_err(|e| usage(anyhow::anyhow!(e)))?;
+    let endpoint = awet_proto::tls::endpoint(&a.learner, tls.as_ref())
+        .map_err(|e| usage(anyhow::anyhow!("--learner: {e}")))?
         .connect_timeout(Duration::from_secs(3))
         .timeout(Duration::from_secs(10));
     let token = awet_proto::auth::read_token(a.token_file.as_deref()).map_err(|e| usage(anyhow::anyhow!(e)))?;

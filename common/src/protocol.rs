@@ -66,11 +66,56 @@ impl TransportKind {
     }
 }
 
-/// An actor asking to join.
+/// An actor's session secret: registration gives one (128 random bits from the OS-seeded
+/// generator), and every rollout and discard report after it carries it, so no other client
+/// can speak for that actor id. Its `Debug` does not show it.
+#[derive(Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+pub struct SessionKey(pub u128);
+
+impl std::fmt::Debug for SessionKey {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(if self.0 == 0 { "SessionKey(none)" } else { "SessionKey(..)" })
+    }
+}
+
+impl SessionKey {
+    /// A fresh secret (never the zero key, which stands for "none").
+    pub fn random() -> SessionKey {
+        use rand::Rng;
+        SessionKey(rand::rng().random::<u128>() | 1)
+    }
+
+    /// The key as the wire carries it: 16 bytes, big-endian.
+    pub fn to_bytes(self) -> Vec<u8> {
+        self.0.to_be_bytes().to_vec()
+    }
+
+    /// From `field`'s bytes: 16 of them, or none for the zero key.
+    pub fn from_bytes(field: &'static str, bytes: &[u8]) -> Result<SessionKey, WireError> {
+        match bytes.len() {
+            0 => Ok(SessionKey(0)),
+            16 => Ok(SessionKey(u128::from_be_bytes(bytes.try_into().map_err(|_| WireError::invalid(field, "not 16 bytes"))?))),
+            n => Err(WireError::invalid(field, format!("{n} bytes; a session key has 16"))),
+        }
+    }
+
+    /// As two `u64`s (high, low), for the shared-memory header.
+    pub fn halves(self) -> (u64, u64) {
+        ((self.0 >> 64) as u64, self.0 as u64)
+    }
+
+    pub fn from_halves(hi: u64, lo: u64) -> SessionKey {
+        SessionKey((u128::from(hi) << 64) | u128::from(lo))
+    }
+}
+
+/// An actor asking to join; `previous` is the session it held, when it re-registers (after a
+/// broken connection, or with a resumed learner): it proves that this is the same actor.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Registration {
     pub actor: u32,
     pub transport: TransportKind,
+    pub previous: Option<SessionKey>,
 }
 
 /// The names of the learner's shared-memory services for one actor.
@@ -104,6 +149,8 @@ pub struct Assignment {
     pub shm: Option<ShmServices>,
     /// The actor's first episode index (past every episode the learner has from it).
     pub next_episode: u64,
+    /// The session's secret, which its messages carry.
+    pub session: SessionKey,
 }
 
 impl Assignment {
@@ -124,6 +171,9 @@ impl Assignment {
         }
         if !(self.exploration_sigma.is_finite() && self.exploration_sigma >= 0.0) {
             return Err(WireError::invalid("exploration_sigma", format!("{}; must be finite and not negative", self.exploration_sigma)));
+        }
+        if self.session == SessionKey(0) {
+            return Err(WireError::Missing { field: "session" });
         }
         if self.seed_stride == 0 {
             return Err(WireError::invalid("seed_stride", "0; must be positive"));
@@ -438,6 +488,7 @@ mod tests {
             lockstep: false,
             shm: None,
             next_episode: 0,
+            session: SessionKey(7),
         };
         assert!(a.clone().validate().is_ok());
         let field = |a: Assignment| match a.validate() {
@@ -447,6 +498,7 @@ mod tests {
         assert_eq!(field(Assignment { shape: Shape { steps: 3, ..a.shape }, ..a.clone() }), "episode_steps");
         assert_eq!(field(Assignment { exploration_sigma: f64::NAN, ..a.clone() }), "exploration_sigma");
         assert_eq!(field(Assignment { seed_stride: 0, ..a.clone() }), "seed_stride");
+        assert!(matches!(Assignment { session: SessionKey(0), ..a.clone() }.validate(), Err(WireError::Missing { field: "session" })));
         let short = Some(EarlyTermination { s_th: 1.0, band: None, prefixes: vec![vec![0.0; 5]] });
         assert_eq!(field(Assignment { early_termination: short, ..a.clone() }), "expert_prefixes");
     }

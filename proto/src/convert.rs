@@ -3,7 +3,7 @@
 //! message says about itself and names the bad field; outgoing ones with `From`.
 
 use awet_common::mlp::Dense;
-use awet_common::protocol::{ActorMessage, ActorStatus, Assignment, Discarded, Registration, Rollout, Shape, ShmServices, Status, TransportKind, Weights, WireError};
+use awet_common::protocol::{ActorMessage, ActorStatus, Assignment, Discarded, Registration, Rollout, SessionKey, Shape, ShmServices, Status, TransportKind, Weights, WireError};
 use awet_common::rollout::EarlyTermination;
 
 use crate::v1;
@@ -16,13 +16,14 @@ impl TryFrom<v1::RegisterRequest> for Registration {
     type Error = WireError;
 
     fn try_from(r: v1::RegisterRequest) -> Result<Self, WireError> {
-        Ok(Registration { actor: r.actor_id, transport: TransportKind::parse("transport", &r.transport)? })
+        let previous = SessionKey::from_bytes("previous_session", &r.previous_session)?;
+        Ok(Registration { actor: r.actor_id, transport: TransportKind::parse("transport", &r.transport)?, previous: (previous != SessionKey(0)).then_some(previous) })
     }
 }
 
 impl From<&Registration> for v1::RegisterRequest {
     fn from(r: &Registration) -> Self {
-        v1::RegisterRequest { actor_id: r.actor, transport: r.transport.name().to_owned() }
+        v1::RegisterRequest { actor_id: r.actor, transport: r.transport.name().to_owned(), previous_session: r.previous.map(SessionKey::to_bytes).unwrap_or_default() }
     }
 }
 
@@ -48,6 +49,7 @@ impl From<&Assignment> for v1::RegisterReply {
             shm_weights,
             next_episode: a.next_episode,
             shm_ready,
+            session: a.session.to_bytes(),
         }
     }
 }
@@ -78,6 +80,7 @@ impl TryFrom<v1::RegisterReply> for Assignment {
             lockstep: r.lockstep,
             shm,
             next_episode: r.next_episode,
+            session: SessionKey::from_bytes("session", &r.session)?,
         }
         .validate()
     }
@@ -132,13 +135,19 @@ impl From<&Discarded> for v1::Discarded {
     }
 }
 
-impl From<&ActorMessage> for v1::ActorMessage {
-    fn from(m: &ActorMessage) -> Self {
+impl v1::ActorMessage {
+    /// `m` as session `session` sends it.
+    pub fn sealed(m: &ActorMessage, session: SessionKey) -> Self {
         let kind = match m {
             ActorMessage::Rollout(r) => v1::actor_message::Kind::Rollout(r.into()),
             ActorMessage::Discarded(d) => v1::actor_message::Kind::Discarded(d.into()),
         };
-        v1::ActorMessage { kind: Some(kind) }
+        v1::ActorMessage { kind: Some(kind), session: session.to_bytes() }
+    }
+
+    /// The session key the message carries (the zero key when it carries none).
+    pub fn session(&self) -> Result<SessionKey, WireError> {
+        SessionKey::from_bytes("session", &self.session)
     }
 }
 
@@ -296,6 +305,7 @@ mod tests {
             lockstep: false,
             shm: Some(ShmServices { rollouts: "awet/1/rollouts/0".into(), ready: "awet/1/rollouts-ready".into(), weights: "awet/1/weights".into() }),
             next_episode: 12,
+            session: SessionKey(0x0123_4567_89ab_cdef_fedc_ba98_7654_3210),
         }
     }
 
@@ -307,10 +317,17 @@ mod tests {
         let no_et = Assignment { early_termination: None, shm: None, ..a };
         assert_eq!(Assignment::try_from(v1::RegisterReply::from(&no_et)), Ok(no_et));
         let r = Rollout { actor: 1, episode: 2, episode_seed: 3, policy_version: 4, dtw: None, episode_return: -1.5, discarded_since_last: 5, steps: 1, obs: vec![0.5], act: vec![0.25], rew: vec![-1.0], next_obs: vec![0.75] };
+        let key = SessionKey(u128::MAX - 5);
         let m = ActorMessage::Rollout(r.clone());
-        assert_eq!(ActorMessage::try_from(v1::ActorMessage::from(&m)), Ok(m));
+        let sealed = v1::ActorMessage::sealed(&m, key);
+        assert_eq!(sealed.session(), Ok(key));
+        assert_eq!(ActorMessage::try_from(sealed), Ok(m));
         let d = ActorMessage::Discarded(Discarded { actor: 1, count: 20, through: 40, last: true });
-        assert_eq!(ActorMessage::try_from(v1::ActorMessage::from(&d)), Ok(d));
+        assert_eq!(ActorMessage::try_from(v1::ActorMessage::sealed(&d, key)), Ok(d));
+        let again = Registration { actor: 3, transport: TransportKind::Shm, previous: Some(key) };
+        assert_eq!(Registration::try_from(v1::RegisterRequest::from(&again)), Ok(again));
+        let first = Registration { previous: None, ..again };
+        assert_eq!(Registration::try_from(v1::RegisterRequest::from(&first)), Ok(first));
         let with_dtw = Rollout { dtw: Some(0.5), ..r };
         assert_eq!(Rollout::try_from(v1::Rollout::from(&with_dtw)), Ok(with_dtw));
     }
@@ -321,11 +338,17 @@ mod tests {
         let field = |e: WireError| match e {
             WireError::Invalid { field, .. } | WireError::Missing { field } => field,
         };
-        assert_eq!(ActorMessage::try_from(v1::ActorMessage { kind: None }).map_err(field), Err("kind"));
+        assert_eq!(ActorMessage::try_from(v1::ActorMessage { kind: None, session: Vec::new() }).map_err(field), Err("kind"));
+        assert_eq!(v1::ActorMessage { kind: None, session: vec![1; 15] }.session().map_err(field), Err("session"));
         let discarded = v1::Rollout { kept: false, ..v1::Rollout::default() };
         assert_eq!(Rollout::try_from(discarded).map_err(field), Err("kept"));
-        let req = v1::RegisterRequest { actor_id: 0, transport: "carrier pigeon".into() };
+        let req = v1::RegisterRequest { actor_id: 0, transport: "carrier pigeon".into(), previous_session: Vec::new() };
         assert_eq!(Registration::try_from(req).map_err(field), Err("transport"));
+        let req = v1::RegisterRequest { actor_id: 0, transport: "grpc".into(), previous_session: vec![0; 17] };
+        assert_eq!(Registration::try_from(req).map_err(field), Err("previous_session"));
+        let mut reply = v1::RegisterReply::from(&assignment());
+        reply.session.clear();
+        assert_eq!(Assignment::try_from(reply).map_err(|e| e.to_string()), Err("session is missing".to_owned()));
         let mut reply = v1::RegisterReply::from(&assignment());
         reply.task = "cartpole".into();
         assert_eq!(Assignment::try_from(reply).map_err(field), Err("task"));

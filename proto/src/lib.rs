@@ -14,3 +14,4 @@ pub const FILE_DESCRIPTOR_SET: &[u8] = tonic::include_file_descriptor_set!("awet
 pub mod auth;
 pub mod convert;
 pub mod shm;
+pub mod tls;

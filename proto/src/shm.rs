@@ -13,7 +13,7 @@
 //!   sample it sent, so the learner's reader sleeps on it instead of polling.
 
 use awet_common::mlp::Dense;
-use awet_common::protocol::{ActorMessage, Discarded, Rollout, Weights, WireError};
+use awet_common::protocol::{ActorMessage, Discarded, Rollout, SessionKey, Weights, WireError};
 use iceoryx2::prelude::ZeroCopySend;
 
 /// The most layers a policy sent over shared memory may have.
@@ -61,6 +61,16 @@ pub struct RolloutHeader {
     pub reserved: u32,
     pub dtw: f64,
     pub episode_return: f64,
+    /// The sender's session key (see [`SessionKey::halves`]).
+    pub session_hi: u64,
+    pub session_lo: u64,
+}
+
+impl RolloutHeader {
+    /// The session key the sample carries.
+    pub fn session(&self) -> SessionKey {
+        SessionKey::from_halves(self.session_hi, self.session_lo)
+    }
 }
 
 /// Header of one weights sample: layer `i` maps `sizes[i]` inputs to `sizes[i + 1]` outputs.
@@ -91,8 +101,9 @@ pub fn weights_len(h: &WeightsHeader) -> Option<usize> {
     (0..n).try_fold(0usize, |sum, i| (h.sizes[i] as usize).checked_add(1)?.checked_mul(h.sizes[i + 1] as usize)?.checked_add(sum))
 }
 
-/// A rollout as a sample: its header, and its payload written into `payload`.
-pub fn rollout_sample(r: &Rollout, payload: &mut Vec<f32>) -> RolloutHeader {
+/// A rollout as session `session` sends it: its header, and its payload written into `payload`.
+pub fn rollout_sample(r: &Rollout, session: SessionKey, payload: &mut Vec<f32>) -> RolloutHeader {
+    let (session_hi, session_lo) = session.halves();
     payload.clear();
     for v in [&r.obs, &r.act, &r.rew, &r.next_obs] {
         payload.extend_from_slice(v);
@@ -113,12 +124,15 @@ pub fn rollout_sample(r: &Rollout, payload: &mut Vec<f32>) -> RolloutHeader {
         reserved: 0,
         dtw: r.dtw.unwrap_or(0.0),
         episode_return: r.episode_return,
+        session_hi,
+        session_lo,
     }
 }
 
 /// A discard report (or, with `last`, the actor's goodbye) as a sample without payload.
-pub fn discarded_header(d: &Discarded) -> RolloutHeader {
-    RolloutHeader { kind: if d.last { KIND_LAST } else { KIND_DISCARDED }, actor_id: d.actor, episode: d.through, discarded_since_last: d.count, ..RolloutHeader::default() }
+pub fn discarded_header(d: &Discarded, session: SessionKey) -> RolloutHeader {
+    let (session_hi, session_lo) = session.halves();
+    RolloutHeader { kind: if d.last { KIND_LAST } else { KIND_DISCARDED }, actor_id: d.actor, episode: d.through, discarded_since_last: d.count, session_hi, session_lo, ..RolloutHeader::default() }
 }
 
 /// A rollout-service sample as a message, if its header and payload agree. Nothing in the
@@ -324,6 +338,8 @@ pub fn actor_weights(node: &Node<ipc::Service>, name: &str) -> Result<WeightsSub
 mod tests {
     use super::*;
 
+    const KEY: SessionKey = SessionKey(0xfeed_0000_0000_0000_0000_0000_0000_beef);
+
     fn rollout() -> Rollout {
         Rollout { actor: 3, episode: 9, episode_seed: 11, policy_version: 2, dtw: Some(0.5), episode_return: -2.0, discarded_since_last: 4, steps: 2, obs: vec![0.1; 6], act: vec![0.5; 2], rew: vec![-1.0; 2], next_obs: vec![0.2; 6] }
     }
@@ -332,13 +348,14 @@ mod tests {
     fn samples_round_trip() {
         let mut payload = Vec::new();
         let r = rollout();
-        let h = rollout_sample(&r, &mut payload);
+        let h = rollout_sample(&r, KEY, &mut payload);
         assert_eq!(message_from_sample(&h, &payload), Ok(ActorMessage::Rollout(r.clone())));
+        assert_eq!(h.session(), KEY);
         let none = Rollout { dtw: None, ..r };
-        let h = rollout_sample(&none, &mut payload);
+        let h = rollout_sample(&none, KEY, &mut payload);
         assert_eq!(message_from_sample(&h, &payload), Ok(ActorMessage::Rollout(none)));
         let d = Discarded { actor: 3, count: 20, through: 30, last: true };
-        assert_eq!(message_from_sample(&discarded_header(&d), &[]), Ok(ActorMessage::Discarded(d)));
+        assert_eq!(message_from_sample(&discarded_header(&d, KEY), &[]), Ok(ActorMessage::Discarded(d)));
         let dense = |i: usize, o: usize| Dense { input: i, output: o, weight: (0..i * o).map(|v| v as f32).collect(), bias: vec![0.5; o] };
         let w = Weights::from_layers(5, 100, true, false, vec![dense(3, 4), dense(4, 1)]).expect("weights");
         let (h, values) = weights_sample(&w).expect("sample");
@@ -350,7 +367,7 @@ mod tests {
     #[test]
     fn hostile_headers_are_refused() {
         let mut payload = Vec::new();
-        let good = rollout_sample(&rollout(), &mut payload);
+        let good = rollout_sample(&rollout(), KEY, &mut payload);
         let cases = [
             RolloutHeader { steps: 1 << 31, obs_dim: u32::MAX, ..good },
             RolloutHeader { steps: u32::MAX, obs_dim: u32::MAX, act_dim: u32::MAX, ..good },

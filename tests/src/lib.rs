@@ -10,6 +10,7 @@ use awet_common::tasks::{PhysState, TaskName};
 
 pub mod inproc;
 pub mod procs;
+pub mod raw;
 
 /// The repository root.
 pub fn repo_root() -> PathBuf {

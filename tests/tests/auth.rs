@@ -47,7 +47,7 @@ fn without_the_token_every_call_is_refused_and_with_it_the_run_completes() {
             let mut c = LearnerClient::with_interceptor(channel.clone(), auth);
             let what = format!("token {token:?}");
             let code = |r: Result<(), tonic::Status>| r.err().map(|s| s.code());
-            assert_eq!(code(c.register(pb::RegisterRequest { actor_id: 0, transport: "grpc".into() }).await.map(|_| ())), Some(tonic::Code::Unauthenticated), "register, {what}");
+            assert_eq!(code(c.register(pb::RegisterRequest { actor_id: 0, transport: "grpc".into(), previous_session: Vec::new() }).await.map(|_| ())), Some(tonic::Code::Unauthenticated), "register, {what}");
             assert_eq!(code(c.status(pb::StatusRequest {}).await.map(|_| ())), Some(tonic::Code::Unauthenticated), "status, {what}");
             assert_eq!(code(c.subscribe_weights(pb::WeightsRequest { actor_id: 0 }).await.map(|_| ())), Some(tonic::Code::Unauthenticated), "weights, {what}");
             let submit = c.submit_rollouts(tokio_stream::iter(Vec::<pb::ActorMessage>::new())).await.map(|_| ());
@@ -95,4 +95,101 @@ fn a_non_loopback_learner_without_a_token_refuses_to_start() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(64), "{err}");
     assert!(err.contains("at least 16"), "{err}");
+}
+
+/// PEM files for the TLS tests: a CA, the learner's certificate (for 127.0.0.1) and a client
+/// certificate it signed, and a second CA that signed neither.
+struct Pki {
+    ca: std::path::PathBuf,
+    cert: std::path::PathBuf,
+    key: std::path::PathBuf,
+    client_cert: std::path::PathBuf,
+    client_key: std::path::PathBuf,
+    other_ca: std::path::PathBuf,
+}
+
+fn pki(dir: &Path) -> Pki {
+    use rcgen::{BasicConstraints, CertificateParams, DnType, IsCa, Issuer, KeyPair};
+    let ca = |name: &str| {
+        let mut params = CertificateParams::new(Vec::<String>::new()).expect("params");
+        params.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
+        params.distinguished_name.push(DnType::CommonName, name);
+        let key = KeyPair::generate().expect("key");
+        let cert = params.self_signed(&key).expect("self-signed");
+        (cert.pem(), Issuer::new(params, key))
+    };
+    let (ca_pem, issuer) = ca("awet test CA");
+    let (other_pem, _) = ca("another CA");
+    let leaf = |names: Vec<String>| {
+        let key = KeyPair::generate().expect("key");
+        let cert = CertificateParams::new(names).expect("params").signed_by(&key, &issuer).expect("signed");
+        (cert.pem(), key.serialize_pem())
+    };
+    let (cert, key) = leaf(vec!["127.0.0.1".into(), "localhost".into()]);
+    let (client_cert, client_key) = leaf(vec!["actor".into()]);
+    let write = |name: &str, text: &str| {
+        let path = dir.join(name);
+        std::fs::write(&path, text).expect("write a PEM file");
+        path
+    };
+    Pki {
+        ca: write("ca.pem", &ca_pem),
+        cert: write("learner.pem", &cert),
+        key: write("learner.key", &key),
+        client_cert: write("actor.pem", &client_cert),
+        client_key: write("actor.key", &client_key),
+        other_ca: write("other-ca.pem", &other_pem),
+    }
+}
+
+/// The secure set-up end to end, with real processes: a learner serving TLS with a token and
+/// requiring client certificates (mTLS). Plain HTTP, a client that trusts another CA and a
+/// client without a certificate are each refused; `awet status` and an actor with the CA, a
+/// client certificate and the token work, and the actor trains the run to its end. TLS files
+/// given for an http:// URL are a usage error.
+#[test]
+fn over_tls_with_a_token_and_client_certificates_the_run_completes() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let p = pki(dir.path());
+    let token_file = dir.path().join("token");
+    std::fs::write(&token_file, format!("{TOKEN}\n")).expect("token file");
+    let run_dir = dir.path().join("run");
+    let path = |p: &Path| p.to_str().expect("path").to_owned();
+    let tls = ["--token-file", &path(&token_file), "--tls-cert", &path(&p.cert), "--tls-key", &path(&p.key), "--tls-client-ca", &path(&p.ca)];
+    let learner = Proc::spawn("learner", learner_cmd(&run_dir, "127.0.0.1:0", &tls));
+    let address = wait_for_address(&run_dir, &learner, Duration::from_secs(120));
+    let url = format!("https://{address}");
+
+    let status = |url: &str, args: &[&Path]| {
+        let mut cmd = Command::new(bin("awet"));
+        cmd.args(["status", "--json", "--learner", url, "--token-file"]).arg(&token_file);
+        for (flag, file) in ["--tls-ca", "--tls-cert", "--tls-key"].iter().zip(args) {
+            cmd.arg(flag).arg(file);
+        }
+        cmd.output().expect("awet status")
+    };
+    let plain = status(&format!("http://{address}"), &[]);
+    assert!(!plain.status.success(), "plain HTTP was answered");
+    let wrong_ca = status(&url, &[&p.other_ca, &p.client_cert, &p.client_key]);
+    assert!(!wrong_ca.status.success(), "a client trusting another CA was answered");
+    let no_client_cert = status(&url, &[&p.ca]);
+    assert!(!no_client_cert.status.success(), "a client without a certificate was answered");
+    let ok = status(&url, &[&p.ca, &p.client_cert, &p.client_key]);
+    assert!(ok.status.success(), "{}", String::from_utf8_lossy(&ok.stderr));
+    assert!(String::from_utf8_lossy(&ok.stdout).contains("\"phase\""));
+
+    let usage = Command::new(bin("actor")).args(["--id", "0", "--learner", &format!("http://{address}"), "--tls-ca"]).arg(&p.ca).output().expect("actor");
+    assert_eq!(usage.status.code(), Some(64), "{}", String::from_utf8_lossy(&usage.stderr));
+    assert!(String::from_utf8_lossy(&usage.stderr).contains("not https"));
+
+    let mut cmd = Command::new(bin("actor"));
+    cmd.current_dir(repo_root()).args(["--id", "0", "--learner", &url, "--transport", "grpc", "--patience", "120", "--token-file"]).arg(&token_file);
+    cmd.arg("--tls-ca").arg(&p.ca).arg("--tls-cert").arg(&p.client_cert).arg("--tls-key").arg(&p.client_key);
+    let actor = Proc::spawn("actor 0", cmd);
+    let (ok, summary) = actor.finish(Duration::from_secs(300));
+    assert!(ok, "the actor over TLS failed");
+    assert!(summary.contains("\"finished\":true"), "{summary}");
+    let (ok, _) = learner.finish(Duration::from_secs(120));
+    assert!(ok, "the learner failed");
+    assert_eq!(read_json(&run_dir.join("report.json"))["episodes"], 3);
 }

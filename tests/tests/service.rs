@@ -208,7 +208,11 @@ fn killed_actor_rejoins_and_leaves_no_partial_data() {
     let dir = tempfile::tempdir().expect("tempdir");
     let run_dir = dir.path().join("run");
     let budget = 16;
-    let (l, url) = learner("deploy/configs/pendulum.toml", &run_dir, &refs(&quick(budget)));
+    // The killed actor cannot present its session key: its id is free once the session has
+    // been silent for trust.session_timeout_s (the new one waits until then).
+    let mut overrides = quick(budget);
+    overrides.push("trust.session_timeout_s=2".into());
+    let (l, url) = learner("deploy/configs/pendulum.toml", &run_dir, &refs(&overrides));
     let shm = actor(1, &url, "shm");
     let first = actor(0, &url, "grpc");
     first.wait_for_line("registered", Duration::from_secs(120));
@@ -315,15 +319,15 @@ fn bad_rollouts_are_rejected_and_the_run_goes_on() {
             }
             tokio::time::sleep(Duration::from_millis(100)).await;
         };
-        loop {
-            match client.register(pb::RegisterRequest { actor_id: 7, transport: "grpc".into() }).await {
-                Ok(_) => break,
+        let session = loop {
+            match client.register(pb::RegisterRequest { actor_id: 7, transport: "grpc".into(), previous_session: Vec::new() }).await {
+                Ok(reply) => break reply.into_inner().session,
                 Err(s) if s.code() == tonic::Code::Unavailable => tokio::time::sleep(Duration::from_millis(200)).await,
                 Err(s) => panic!("register: {s}"),
             }
-        }
+        };
         for (what, rollout, code) in bad {
-            let msg = pb::ActorMessage { kind: Some(pb::actor_message::Kind::Rollout(rollout)) };
+            let msg = pb::ActorMessage { kind: Some(pb::actor_message::Kind::Rollout(rollout)), session: session.clone() };
             let result = client.submit_rollouts(tokio_stream::iter(vec![msg])).await;
             let status = match result {
                 Ok(resp) => {
@@ -345,7 +349,7 @@ fn bad_rollouts_are_rejected_and_the_run_goes_on() {
         }
         // A discard report resent after a broken connection (same episodes) counts once.
         for _ in 0..2 {
-            let msg = pb::ActorMessage { kind: Some(pb::actor_message::Kind::Discarded(pb::Discarded { actor_id: 7, count: 3, last: false, through_episode: 5 })) };
+            let msg = pb::ActorMessage { kind: Some(pb::actor_message::Kind::Discarded(pb::Discarded { actor_id: 7, count: 3, last: false, through_episode: 5 })), session: session.clone() };
             let resp = client.submit_rollouts(tokio_stream::iter(vec![msg])).await.expect("discard report");
             let ack = resp.into_inner().message().await.expect("ack").expect("one ack");
             assert!(ack.accepted, "{ack:?}");
@@ -492,4 +496,113 @@ fn a_learner_without_actors_says_so() {
     assert!(ok, "the learner failed");
     assert!(a.finish(Duration::from_secs(30)).0, "the actor failed");
     assert_eq!(u(&read_json(&run_dir.join("status.json")), "episodes_kept"), 4);
+}
+
+/// `VmRSS` (kB) and `Threads` of a process, from `/proc`.
+fn rss_and_threads(pid: u32) -> (u64, u64) {
+    let text = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
+    let field = |name: &str| text.lines().find_map(|l| l.strip_prefix(name)).and_then(|v| v.split_whitespace().next()?.parse().ok()).unwrap_or(0);
+    (field("VmRSS:"), field("Threads:"))
+}
+
+/// A live learner process fuzzed over gRPC: 10 000 messages, each on its own rollout stream,
+/// from a registered actor's session: its valid rollouts and discard reports with bytes
+/// overwritten, cut short or inserted, and random bytes. Every message is answered, with an ack
+/// or a status that says why (never an end of stream without an answer, never `INTERNAL`,
+/// `UNKNOWN` or `UNAVAILABLE`); the process stays up, its memory and threads bounded; the
+/// policy it publishes is finite; and it stops cleanly on SIGINT.
+#[test]
+fn a_live_learner_answers_every_fuzzed_grpc_message() {
+    use rand::{Rng, SeedableRng};
+
+    const MESSAGES: usize = 10_000;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let run_dir = dir.path().join("run");
+    // A budget no fuzzed run can fill, and few updates per stored step (the fuzz is about the
+    // edge, not training).
+    let mut overrides = quick(1000);
+    overrides.push("online.updates_per_step=0.02".into());
+    let (l, url) = learner("deploy/configs/pendulum.toml", &run_dir, &refs(&overrides));
+    let pid = l.child.id();
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().expect("runtime");
+    let (codes, before, after) = rt.block_on(async {
+        let channel = tonic::transport::Endpoint::from_shared(url.clone()).expect("url").connect().await.expect("connect");
+        let mut client = LearnerClient::new(channel.clone());
+        let session = loop {
+            match client.register(pb::RegisterRequest { actor_id: 7, transport: "grpc".into(), previous_session: Vec::new() }).await {
+                Ok(reply) => break reply.into_inner().session,
+                Err(s) if s.code() == tonic::Code::Unavailable => tokio::time::sleep(Duration::from_millis(200)).await,
+                Err(s) => panic!("register: {s}"),
+            }
+        };
+        let rollout = |episode: u64| pb::Rollout {
+            actor_id: 7,
+            episode,
+            episode_seed: episode,
+            policy_version: 0,
+            kept: true,
+            dtw: Some(1.0),
+            episode_return: -0.1 * T as f64,
+            observations: vec![0.1; T as usize * 3],
+            actions: vec![0.0; T as usize],
+            rewards: vec![-0.1; T as usize],
+            next_observations: vec![0.1; T as usize * 3],
+            discarded_since_last: 0,
+        };
+        let seal = |kind| prost::Message::encode_to_vec(&pb::ActorMessage { kind: Some(kind), session: session.clone() });
+        let valid = [
+            seal(pb::actor_message::Kind::Rollout(rollout(0))),
+            seal(pb::actor_message::Kind::Rollout(rollout(1))),
+            seal(pb::actor_message::Kind::Discarded(pb::Discarded { actor_id: 7, count: 2, last: false, through_episode: 3 })),
+        ];
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(25);
+        let before = rss_and_threads(pid);
+        let mut codes = std::collections::BTreeMap::<String, u64>::new();
+        for i in 0..MESSAGES {
+            let bytes = if i % 5 == 0 {
+                (0..rng.random_range(0..256)).map(|_| rng.random::<u8>()).collect()
+            } else {
+                let mut b = valid[i % valid.len()].clone();
+                for _ in 0..rng.random_range(1..=8) {
+                    let at = rng.random_range(0..b.len());
+                    b[at] = rng.random();
+                }
+                match rng.random_range(0..4) {
+                    0 => b.truncate(rng.random_range(0..b.len())),
+                    1 => {
+                        let at = rng.random_range(0..=b.len());
+                        b.splice(at..at, (0..rng.random_range(1..8)).map(|_| rng.random::<u8>()));
+                    }
+                    _ => {}
+                }
+                b
+            };
+            let answer = awet_tests::raw::submit_raw(channel.clone(), bytes).await;
+            let code = match answer {
+                Ok(Some(_)) => "ack".to_owned(),
+                Ok(None) => panic!("message {i}: the stream ended without an answer"),
+                Err(s) => {
+                    assert!(!matches!(s.code(), tonic::Code::Internal | tonic::Code::Unknown | tonic::Code::Unavailable | tonic::Code::Ok), "message {i}: {:?} {}", s.code(), s.message());
+                    assert!(!s.message().is_empty(), "message {i}: {:?} without a reason", s.code());
+                    format!("{:?}", s.code())
+                }
+            };
+            *codes.entry(code).or_default() += 1;
+        }
+        let after = rss_and_threads(pid);
+        // The policy it publishes is finite.
+        let mut weights = client.subscribe_weights(pb::WeightsRequest { actor_id: 7 }).await.expect("weights").into_inner();
+        let w = weights.message().await.expect("weights message").expect("one");
+        assert!(w.layers.iter().all(|l| l.weight.iter().chain(&l.bias).all(|v| v.is_finite())), "a non-finite weight");
+        (codes, before, after)
+    });
+    eprintln!("answers to {MESSAGES} fuzzed messages: {codes:?}; RSS {} → {} kB, threads {} → {}", before.0, after.0, before.1, after.1);
+    assert_eq!(codes.values().sum::<u64>(), MESSAGES as u64);
+    assert!(codes.get("InvalidArgument").copied().unwrap_or(0) > 0, "no message was refused: {codes:?}");
+    assert!(after.0 < before.0 + 100 * 1024, "RSS grew from {} to {} kB", before.0, after.0);
+    assert!(after.1 <= before.1 + 8, "threads grew from {} to {}", before.1, after.1);
+    l.signal("INT");
+    let (ok, _) = l.finish(LIMIT);
+    assert!(ok, "the learner did not stop cleanly after the fuzz");
+    assert_eq!(read_json(&run_dir.join("report.json"))["status"], "interrupted");
 }

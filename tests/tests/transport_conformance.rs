@@ -18,13 +18,14 @@ use awet_actor::grpc::{register, spawn_weights, GrpcTransport};
 use awet_actor::shm::ShmTransport;
 use awet_actor::transport::{Flow, Transport};
 use awet_common::mlp::MlpPolicy;
-use awet_common::protocol::{Discarded, Rollout, Status, TransportKind};
+use awet_common::protocol::{Assignment, Discarded, Rollout, SessionKey, Status, TransportKind};
 use awet_common::shutdown::Shutdown;
 use awet_common::tasks::{AnyEnv, Env, TaskName};
 use awet_learner::agent::Agent;
 use awet_learner::config::Config;
 use awet_learner::offline::Phase;
 use awet_learner::service::{assignment, Owner, Service};
+use awet_tests::raw::RawCodec;
 
 const T: usize = 10;
 
@@ -41,10 +42,16 @@ struct Learner {
 
 impl Learner {
     fn start() -> Learner {
+        Learner::start_with(&[])
+    }
+
+    /// With config overrides beyond the suite's own.
+    fn start_with(extra: &[&str]) -> Learner {
         let env = AnyEnv::new(TaskName::Pendulum).expect("pendulum");
         let dims = (env.spec().obs_dim, env.spec().act_dim());
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/configs/pendulum.toml");
-        let overrides = ["actors.local=0", "service.listen=\"127.0.0.1:0\"", &format!("online.episode_steps={T}"), "online.episodes=1000"].map(str::to_owned);
+        let mut overrides = ["actors.local=0", "service.listen=\"127.0.0.1:0\"", &format!("online.episode_steps={T}"), "online.episodes=1000"].map(str::to_owned).to_vec();
+        overrides.extend(extra.iter().map(|s| (*s).to_owned()));
         let cfg = Config::load(&path, &overrides).unwrap_or_else(|e| panic!("{e}"));
         let (mut service, mut owner) = Service::start(&cfg, dims.0, dims.1, Instant::now(), &Shutdown::new()).unwrap_or_else(|e| panic!("{e}"));
         let policy = Agent::new(&cfg, dims.0, dims.1).policy();
@@ -75,15 +82,52 @@ impl Learner {
 
     /// An actor's transport of `kind`, registered as `actor`.
     fn transport(&self, kind: TransportKind, actor: u32) -> Box<dyn Transport> {
+        let assigned = self.register(kind, actor);
+        self.transport_for(kind, actor, &assigned)
+    }
+
+    /// Registers `actor` for `kind` as a new actor does (no previous session).
+    fn register(&self, kind: TransportKind, actor: u32) -> Assignment {
+        let (_, assigned) = self.rt.block_on(register(&self.url.as_str().into(), actor, kind, None, Duration::from_secs(10))).unwrap_or_else(|e| panic!("{e}"));
+        assigned
+    }
+
+    /// The transport of the session `assigned`.
+    fn transport_for(&self, kind: TransportKind, actor: u32, assigned: &Assignment) -> Box<dyn Transport> {
         let patience = Duration::from_secs(10);
-        let (_, assigned) = self.rt.block_on(register(&self.url.as_str().into(), actor, kind, patience)).unwrap_or_else(|e| panic!("{e}"));
         match kind {
-            TransportKind::Shm => Box::new(ShmTransport::open(&assigned, patience).unwrap_or_else(|e| panic!("{e}"))),
+            TransportKind::Shm => Box::new(ShmTransport::open(assigned, patience).unwrap_or_else(|e| panic!("{e}"))),
             TransportKind::Grpc => {
                 let feed = spawn_weights(self.rt.handle(), self.url.as_str().into(), actor, assigned.shape, patience);
-                Box::new(GrpcTransport::new(self.rt.handle().clone(), &self.url.as_str().into(), actor, feed, patience))
+                Box::new(GrpcTransport::new(self.rt.handle().clone(), &self.url.as_str().into(), actor, assigned, feed, patience))
             }
         }
+    }
+
+    /// One registration call as any client can make it: the reply, or the refusal's code.
+    fn raw_register(&self, kind: TransportKind, actor: u32, previous: Option<SessionKey>) -> Result<awet_proto::v1::RegisterReply, tonic::Code> {
+        use awet_proto::v1 as pb;
+        self.rt.block_on(async {
+            let mut client = awet_proto::v1::learner_client::LearnerClient::connect(self.url.clone()).await.expect("connect");
+            let request = pb::RegisterRequest { actor_id: actor, transport: kind.name().into(), previous_session: previous.map(SessionKey::to_bytes).unwrap_or_default() };
+            client.register(request).await.map(tonic::Response::into_inner).map_err(|s| s.code())
+        })
+    }
+
+    /// One message on its own rollout stream, as any client can send it: the ack's acceptance,
+    /// or the refusal's code.
+    fn raw_submit(&self, msg: awet_proto::v1::ActorMessage) -> Result<bool, tonic::Code> {
+        self.rt.block_on(async {
+            let mut client = awet_proto::v1::learner_client::LearnerClient::connect(self.url.clone()).await.expect("connect");
+            match client.submit_rollouts(tokio_stream::iter(vec![msg])).await {
+                Ok(resp) => match resp.into_inner().message().await {
+                    Ok(Some(ack)) => Ok(ack.accepted),
+                    Ok(None) => Err(tonic::Code::Ok),
+                    Err(s) => Err(s.code()),
+                },
+                Err(s) => Err(s.code()),
+            }
+        })
     }
 
     /// Waits (bounded) until the status satisfies `what`.
@@ -150,6 +194,8 @@ conformance!(
     a_spoofed_actor_id_is_refused,
     discard_reports_count_once_and_goodbyes_are_heard,
     impossible_claims_are_refused,
+    a_live_session_keeps_its_id,
+    a_lapsed_session_frees_its_id,
     weights_arrive_as_published,
     after_the_end_a_rollout_is_refused_as_late,
 );
@@ -335,6 +381,85 @@ fn impossible_claims_are_refused(kind: TransportKind) {
     l.end();
 }
 
+/// A live session keeps its actor id. A second registration of it is refused, without a key
+/// or with a wrong one; messages for it that carry another key (a rogue on the rollout stream,
+/// or a second publisher on the actor's own shared-memory service) are refused and counted,
+/// against no actor, and store nothing. The real actor goes on; presenting its key it gets its
+/// session back (a lost reply costs nothing); once it has said goodbye, a new caller may take
+/// the id, with a new key.
+fn a_live_session_keeps_its_id(kind: TransportKind) {
+    use awet_common::protocol::ActorMessage;
+    use awet_proto::v1 as pb;
+
+    let l = Learner::start();
+    let assigned = l.register(kind, 3);
+    let key = assigned.session;
+    let mut t = l.transport_for(kind, 3, &assigned);
+    let wrong = SessionKey(key.0 ^ 1);
+    for previous in [None, Some(wrong)] {
+        assert_eq!(l.raw_register(kind, 3, previous).map(|_| ()), Err(tonic::Code::AlreadyExists), "a second registration with {previous:?}");
+    }
+    let rogue = [ActorMessage::Rollout(rollout(l.dims, 3, 0)), ActorMessage::Discarded(Discarded { actor: 3, count: 1, through: 0, last: true })];
+    // Held until its samples are read: a dropped publisher's unread samples go with it.
+    let mut _publisher = None;
+    match kind {
+        TransportKind::Grpc => {
+            for m in &rogue {
+                for k in [wrong, SessionKey(0)] {
+                    assert_eq!(l.raw_submit(pb::ActorMessage::sealed(m, k)), Err(tonic::Code::PermissionDenied), "{m:?}");
+                }
+            }
+        }
+        TransportKind::Shm => {
+            // The service names are no secret; the key is.
+            let mut r = l.transport_for(kind, 3, &Assignment { session: wrong, ..assigned.clone() });
+            assert_eq!(r.ship(&rollout(l.dims, 3, 0)), Ok(Flow::Continue));
+
+            assert_eq!(r.report(&Discarded { actor: 3, count: 1, through: 0, last: false }), Ok(Flow::Continue));
+            _publisher = Some(r);
+        }
+    }
+    let n = if kind == TransportKind::Grpc { 4 } else { 2 };
+    let s = l.wait_for("the rogue's messages counted", |s| s.rejected == n);
+    assert_eq!((s.episodes_kept, s.episodes_discarded, s.agent_buffer), (0, 0, 0), "nothing stored or counted");
+    assert_eq!(actor_status(&s, 3).rejected, 0, "not counted against the real actor");
+    assert!(!actor_status(&s, 3).stopped, "the rogue's goodbye was not heard");
+    assert_eq!(t.ship(&rollout(l.dims, 3, 0)), Ok(Flow::Continue));
+    l.wait_for("the real actor's rollout stored", |s| s.episodes_kept == 1);
+    let again = l.raw_register(kind, 3, Some(key)).expect("the same actor re-registers");
+    assert_eq!(again.session, key.to_bytes(), "its session goes on");
+    assert_eq!(t.report(&Discarded { actor: 3, count: 0, through: 0, last: true }), Ok(Flow::Continue));
+    l.wait_for("the goodbye heard", |s| actor_status(s, 3).stopped);
+    let next = l.raw_register(kind, 3, None).expect("a new caller after the goodbye");
+    assert_ne!(next.session, key.to_bytes(), "a new session");
+    l.end();
+}
+
+/// A session silent for `trust.session_timeout_s` lapses: a new caller gets the id with a new
+/// key, the old key no longer speaks for it (refused and counted), and the new session's
+/// rollouts are taken.
+fn a_lapsed_session_frees_its_id(kind: TransportKind) {
+    let l = Learner::start_with(&["trust.session_timeout_s=0.5"]);
+    let first = l.register(kind, 4);
+    let mut old = l.transport_for(kind, 4, &first);
+    assert_eq!(old.ship(&rollout(l.dims, 4, 0)), Ok(Flow::Continue));
+    l.wait_for("the first session's rollout stored", |s| s.episodes_kept == 1);
+    std::thread::sleep(Duration::from_millis(700));
+    let second = l.register(kind, 4);
+    assert_ne!(second.session, first.session);
+    let result = old.ship(&rollout(l.dims, 4, 1));
+    match kind {
+        TransportKind::Grpc => assert!(result.as_ref().is_err_and(|e| e.contains("session")), "{result:?}"),
+        TransportKind::Shm => assert_eq!(result, Ok(Flow::Continue)),
+    }
+    let s = l.wait_for("the lapsed session's rollout refused", |s| s.rejected == 1);
+    assert_eq!(s.episodes_kept, 1);
+    let mut new = l.transport_for(kind, 4, &second);
+    assert_eq!(new.ship(&rollout(l.dims, 4, 1)), Ok(Flow::Continue));
+    l.wait_for("the new session's rollout stored", |s| s.episodes_kept == 2);
+    l.end();
+}
+
 fn weights_arrive_as_published(kind: TransportKind) {
     let l = Learner::start();
     let mut t = l.transport(kind, 6);
@@ -402,14 +527,15 @@ fn abandoned_grpc_calls_leave_nothing_behind() {
 
     let threads = || std::fs::read_dir("/proc/self/task").map(|d| d.count()).unwrap_or(0);
     let mut l = Learner::start();
-    let mut actor = l.transport(TransportKind::Grpc, 8);
+    let assigned = l.register(TransportKind::Grpc, 8);
+    let mut actor = l.transport_for(TransportKind::Grpc, 8, &assigned);
     let before = threads();
     let owner = l.owner();
     let (url, dims) = (l.url.clone(), l.dims);
     l.rt.block_on(async {
         let mut calls = Vec::new();
         for k in 0..200u64 {
-            let (url, msg) = (url.clone(), pb::ActorMessage::from(&ActorMessage::Rollout(rollout(dims, 8, 100 + k))));
+            let (url, msg) = (url.clone(), pb::ActorMessage::sealed(&ActorMessage::Rollout(rollout(dims, 8, 100 + k)), assigned.session));
             calls.push(tokio::spawn(async move {
                 let mut client = LearnerClient::connect(url).await.expect("connect");
                 let requests = tokio_stream::iter(vec![msg]);
@@ -451,7 +577,7 @@ fn an_oversized_grpc_message_is_answered_and_counted() {
     let mut actor = l.transport(TransportKind::Grpc, 11);
     let mut huge = rollout(l.dims, 11, 1);
     huge.obs = vec![0.0; 5_500_000];
-    let msg = pb::ActorMessage::from(&ActorMessage::Rollout(huge));
+    let msg = pb::ActorMessage::sealed(&ActorMessage::Rollout(huge), SessionKey(0));
     let code = l.rt.block_on(async {
         let client = LearnerClient::connect(l.url.clone()).await.expect("connect");
         let mut client = client.max_encoding_message_size(64 << 20).max_decoding_message_size(64 << 20);
@@ -468,42 +594,6 @@ fn an_oversized_grpc_message_is_answered_and_counted() {
     assert_eq!(actor.ship(&rollout(l.dims, 11, 0)), Ok(Flow::Continue));
     l.wait_for("a good rollout stored after it", |s| s.episodes_kept == 1);
     l.end();
-}
-
-/// Raw bytes as a gRPC message, for a client that sends what no encoder would.
-#[derive(Debug, Clone, Copy, Default)]
-struct RawCodec;
-
-impl tonic::codec::Encoder for RawCodec {
-    type Item = Vec<u8>;
-    type Error = tonic::Status;
-    fn encode(&mut self, item: Vec<u8>, dst: &mut tonic::codec::EncodeBuf<'_>) -> Result<(), tonic::Status> {
-        use bytes::BufMut;
-        dst.put_slice(&item);
-        Ok(())
-    }
-}
-
-impl tonic::codec::Decoder for RawCodec {
-    type Item = Vec<u8>;
-    type Error = tonic::Status;
-    fn decode(&mut self, src: &mut tonic::codec::DecodeBuf<'_>) -> Result<Option<Vec<u8>>, tonic::Status> {
-        use bytes::Buf;
-        Ok(Some(src.copy_to_bytes(src.remaining()).to_vec()))
-    }
-}
-
-impl tonic::codec::Codec for RawCodec {
-    type Encode = Vec<u8>;
-    type Decode = Vec<u8>;
-    type Encoder = RawCodec;
-    type Decoder = RawCodec;
-    fn encoder(&mut self) -> RawCodec {
-        RawCodec
-    }
-    fn decoder(&mut self) -> RawCodec {
-        RawCodec
-    }
 }
 
 /// gRPC alone: bytes that are no `ActorMessage` (an invalid wire type, a length past the end, a
@@ -549,7 +639,7 @@ fn an_empty_grpc_message_is_refused_against_no_actor() {
     let mut actor = l.transport(TransportKind::Grpc, 0);
     let code = l.rt.block_on(async {
         let mut client = LearnerClient::connect(l.url.clone()).await.expect("connect");
-        match client.submit_rollouts(tokio_stream::iter(vec![pb::ActorMessage { kind: None }])).await {
+        match client.submit_rollouts(tokio_stream::iter(vec![pb::ActorMessage { kind: None, session: Vec::new() }])).await {
             Ok(resp) => match resp.into_inner().message().await {
                 Err(s) => s.code(),
                 Ok(a) => panic!("the empty message got {a:?}"),

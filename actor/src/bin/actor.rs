@@ -1,4 +1,4 @@
-//! `actor --id N --learner URL [--token-file F] [--transport shm|grpc] [--episodes N]`: joins a learner, rolls
+//! `actor --id N --learner URL [--token-file F] [--tls-ca CA] [--transport shm|grpc] [--episodes N]`: joins a learner, rolls
 //! out its policy, ships kept episodes; prints a JSON summary on stdout when the learner
 //! finishes (or SIGINT/SIGTERM stops it). Exit 64 for bad usage, 1 when the learner cannot be
 //! reached or rejects it.
@@ -25,6 +25,15 @@ struct Cli {
     /// variable; neither: no token).
     #[arg(long)]
     token_file: Option<std::path::PathBuf>,
+    /// The CA (PEM) that signed an https:// learner's certificate.
+    #[arg(long)]
+    tls_ca: Option<std::path::PathBuf>,
+    /// This actor's certificate (PEM), for a learner that requires one (mTLS; with --tls-key).
+    #[arg(long, requires = "tls_key")]
+    tls_cert: Option<std::path::PathBuf>,
+    /// The private key of --tls-cert (PEM).
+    #[arg(long, requires = "tls_cert")]
+    tls_key: Option<std::path::PathBuf>,
     /// How rollouts and weights travel: shm (same host, iceoryx2) or grpc.
     #[arg(long, value_enum, default_value = "grpc")]
     transport: Kind,
@@ -55,15 +64,14 @@ fn main() -> ExitCode {
             return ExitCode::from(1);
         }
     };
-    let auth = awet_proto::auth::read_token(cli.token_file.as_deref()).and_then(|t| awet_proto::auth::Bearer::new(t.as_deref()));
-    let auth = match auth {
+    let tls = awet_proto::tls::ClientFiles { ca: cli.tls_ca.clone(), cert: cli.tls_cert.clone(), key: cli.tls_key.clone() };
+    let learner = match awet_actor::grpc::LearnerAddr::from_flags(&cli.learner, cli.token_file.as_deref(), &tls) {
         Ok(a) => a,
         Err(e) => {
             eprintln!("actor: {e}");
             return ExitCode::from(64);
         }
     };
-    let learner = awet_actor::grpc::LearnerAddr { url: cli.learner.clone(), auth };
     let result = join(&learner, id, cli.transport, cli.episodes, Duration::from_secs(cli.patience), &shutdown);
     match result {
         Ok(summary) => {

@@ -45,6 +45,16 @@ struct Cli {
     /// Serve a non-loopback address without a token (anyone who reaches it can join the run).
     #[arg(long)]
     insecure: bool,
+    /// Serve gRPC over TLS with this certificate (PEM; with --tls-key). Actors then connect to
+    /// an https:// URL and trust the CA that signed it (--tls-ca).
+    #[arg(long, requires = "tls_key")]
+    tls_cert: Option<PathBuf>,
+    /// The TLS certificate's private key (PEM).
+    #[arg(long, requires = "tls_cert")]
+    tls_key: Option<PathBuf>,
+    /// Require client certificates signed by this CA (mTLS; PEM).
+    #[arg(long, requires = "tls_cert")]
+    tls_client_ca: Option<PathBuf>,
     /// Print the config as resolved (file, overrides, defaults) and exit, without running.
     #[arg(long)]
     print_config: bool,
@@ -85,6 +95,17 @@ fn main() -> ExitCode {
     if cfg.mode() == LearnerMode::Service && !cfg.service.listen.ip().is_loopback() && cfg.service.token.0.is_none() && !cli.insecure {
         eprintln!("learner: service.listen {} is not a loopback address: give a token (--token-file or AWET_TOKEN), or --insecure to serve it without one", cfg.service.listen);
         return ExitCode::from(64);
+    }
+    if let (Some(cert), Some(key)) = (&cli.tls_cert, &cli.tls_key) {
+        let files = awet_proto::tls::ServerFiles { cert: cert.clone(), key: key.clone(), client_ca: cli.tls_client_ca.clone() };
+        // Checked here, so a bad file is a usage error before the offline stage runs.
+        if let Err(e) = files.config() {
+            eprintln!("learner: {e}");
+            return ExitCode::from(64);
+        }
+        cfg.service.tls = Some(files);
+    } else if cfg.mode() == LearnerMode::Service && !cfg.service.listen.ip().is_loopback() && cfg.service.token.0.is_some() {
+        tracing::warn!("service.listen {} is not a loopback address and there is no TLS (--tls-cert, --tls-key): the token and the rollouts travel in clear text", cfg.service.listen);
     }
     if let Some(n) = cli.update_threads {
         awet_learner::agent::set_update_threads(n.into());

@@ -85,11 +85,19 @@ pub struct TrustConfig {
     /// A rollout's episode index may run at most this far past the actor's next one (the
     /// learner's count of what it stored and heard discarded).
     pub episode_window: u64,
+    /// Seconds after an actor's last message when its session lapses and another caller may
+    /// register its id (before that, only a caller holding the session key may).
+    #[serde(default = "default_session_timeout_s")]
+    pub session_timeout_s: f64,
+}
+
+fn default_session_timeout_s() -> f64 {
+    30.0
 }
 
 impl Default for TrustConfig {
     fn default() -> Self {
-        TrustConfig { obs_margin: 100.0, episode_window: 256 }
+        TrustConfig { obs_margin: 100.0, episode_window: 256, session_timeout_s: default_session_timeout_s() }
     }
 }
 
@@ -321,6 +329,10 @@ pub struct ServiceConfig {
     /// read from or written to a config file.
     #[serde(skip)]
     pub token: Secret,
+    /// The learner's certificate and key, and the client CA for mTLS (`learner --tls-cert
+    /// --tls-key [--tls-client-ca]`); none: plain HTTP/2. Not part of the run's config.
+    #[serde(skip)]
+    pub tls: Option<awet_proto::tls::ServerFiles>,
 }
 
 fn default_idle_warn_s() -> u64 {
@@ -420,6 +432,7 @@ impl Config {
         check(self.checkpoint.every > 0, "checkpoint.every", "positive", self.checkpoint.every)?;
         check(self.trust.obs_margin.is_finite() && self.trust.obs_margin >= 0.0, "trust.obs_margin", "finite and >= 0", self.trust.obs_margin)?;
         check(self.trust.episode_window > 0, "trust.episode_window", "positive", self.trust.episode_window)?;
+        check(self.trust.session_timeout_s.is_finite() && self.trust.session_timeout_s >= 0.0, "trust.session_timeout_s", "finite and >= 0", self.trust.session_timeout_s)?;
         check(on.episode_steps >= 2 && on.episode_steps % 2 == 0, "online.episode_steps", "an even number >= 2", on.episode_steps)?;
         check(on.buffer_size > 0, "online.buffer_size", "positive", on.buffer_size)?;
         check(on.batch_size > 0 && on.batch_size <= on.buffer_size, "online.batch_size", "between 1 and online.buffer_size", on.batch_size)?;

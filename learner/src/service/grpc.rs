@@ -27,6 +27,7 @@ impl From<IngestError> for Status {
         match e {
             IngestError::UnknownActor(_) => Status::failed_precondition(e.to_string()),
             IngestError::Malformed { .. } | IngestError::Undecodable(_) | IngestError::FutureVersion { .. } => Status::invalid_argument(e.to_string()),
+            IngestError::Session { .. } => Status::permission_denied(e.to_string()),
             IngestError::Done => Status::cancelled(e.to_string()),
         }
     }
@@ -39,6 +40,7 @@ impl From<Refusal> for Status {
             Refusal::NoShm | Refusal::Lockstep | Refusal::Shm(_) => Status::failed_precondition(r.to_string()),
             Refusal::Offline(_) => Status::unavailable(r.to_string()),
             Refusal::Finished => Status::cancelled(r.to_string()),
+            Refusal::Taken { .. } => Status::already_exists(r.to_string()),
         }
     }
 }
@@ -107,8 +109,8 @@ impl Learner for LearnerService {
                     }
                 };
                 let from = sender(&msg);
-                let (episode, result) = match ActorMessage::try_from(msg) {
-                    Ok(m) => {
+                let (episode, result) = match msg.session().and_then(|key| Ok((ActorMessage::try_from(msg)?, key))) {
+                    Ok((m, key)) => {
                         let episode = match &m {
                             ActorMessage::Rollout(r) => r.episode,
                             ActorMessage::Discarded(_) => 0,
@@ -116,7 +118,7 @@ impl Learner for LearnerService {
                         // A client that goes away while its rollout waits (backpressure)
                         // takes it out of the queue: nothing is held for a caller who left.
                         tokio::select! {
-                            r = inbox.submit(m) => (episode, r),
+                            r = inbox.submit(m, key) => (episode, r),
                             () = tx.closed() => break,
                         }
                     }
@@ -176,12 +178,17 @@ impl Server {
         // Every call but health and reflection carries the token, when the learner has one.
         let check = awet_proto::auth::Check::new(cfg.service.token.0.as_deref()).map_err(|e| TrainError::Listen(bound.to_string(), e))?;
         let service = tonic::service::interceptor::InterceptedService::new(service, check);
+        let mut builder = tonic::transport::Server::builder();
+        if let Some(tls) = &cfg.service.tls {
+            let config = tls.config().map_err(|e| TrainError::Listen(bound.to_string(), e))?;
+            builder = builder.tls_config(config).map_err(|e| TrainError::Listen(bound.to_string(), format!("TLS: {e}")))?;
+        }
         let (stop, stop_rx) = tokio::sync::oneshot::channel::<()>();
         // TCP_NODELAY: without it a rollout's last segment waits for the actor's delayed ACK,
         // about 40 ms (measured by the transport benchmark).
         let task = runtime.spawn(async move {
             health.set_serving::<LearnerServer<LearnerService>>().await;
-            tonic::transport::Server::builder()
+            builder
                 .add_service(health_service)
                 .add_service(reflection)
                 .add_service(service)

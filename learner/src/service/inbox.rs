@@ -11,7 +11,7 @@ use std::pin::Pin;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use awet_common::protocol::{ActorMessage, Assignment, Registration, Rollout, Shape, ShmServices, Status, Weights, WireError};
+use awet_common::protocol::{ActorMessage, Assignment, Registration, Rollout, SessionKey, Shape, ShmServices, Status, Weights, WireError};
 use tokio::runtime::Handle;
 use tokio::sync::{mpsc, oneshot, watch};
 
@@ -23,8 +23,8 @@ pub(super) const QUEUED_ROLLOUTS: usize = 1;
 
 pub(super) type Reply<T> = oneshot::Sender<T>;
 
-/// A checked rollout and where its answer goes.
-pub(super) type Envelope = (Rollout, Reply<Result<(), IngestError>>);
+/// A checked rollout, the session key it came with, and where its answer goes.
+pub(super) type Envelope = (Rollout, SessionKey, Reply<Result<(), IngestError>>);
 
 /// Where the owner's answer to a message comes.
 pub(super) type Answer = oneshot::Receiver<Result<(), IngestError>>;
@@ -64,7 +64,7 @@ pub(super) enum Offered {
 #[derive(Debug)]
 pub(super) enum Control {
     Register(Registration, Reply<Result<Assignment, Refusal>>),
-    Discarded(awet_common::protocol::Discarded, Reply<Result<(), IngestError>>),
+    Discarded(awet_common::protocol::Discarded, SessionKey, Reply<Result<(), IngestError>>),
     /// A message the edge refused, counted against the actor it names.
     Rejected(Option<u32>),
 }
@@ -139,11 +139,11 @@ impl Inbox {
         }
     }
 
-    /// Delivers a message and waits for the owner's answer. A rollout is checked against the
-    /// run's shape first, and waits its turn in the queue while the learner holds the actors
-    /// back.
-    pub async fn submit(&self, m: ActorMessage) -> Result<(), IngestError> {
-        let Parcel { item, answer, .. } = self.parcel(m)?;
+    /// Delivers a message of session `key` and waits for the owner's answer. A rollout is
+    /// checked against the run's shape first, and waits its turn in the queue while the learner
+    /// holds the actors back.
+    pub async fn submit(&self, m: ActorMessage, key: SessionKey) -> Result<(), IngestError> {
+        let Parcel { item, answer, .. } = self.parcel(m, key)?;
         match item {
             Item::Rollout(e) => self.rollouts.send(e).await.map_err(|_| IngestError::Done)?,
             Item::Control(c) => self.control.send(c).map_err(|_| IngestError::Done)?,
@@ -152,14 +152,14 @@ impl Inbox {
     }
 
     /// A message checked (a rollout against the run's shape) and made ready for the owner.
-    pub(super) fn parcel(&self, m: ActorMessage) -> Result<Parcel, IngestError> {
+    pub(super) fn parcel(&self, m: ActorMessage, key: SessionKey) -> Result<Parcel, IngestError> {
         let (tx, answer) = oneshot::channel();
         let item = match m {
             ActorMessage::Rollout(r) => {
                 self.check(&r)?;
-                Item::Rollout((r, tx))
+                Item::Rollout((r, key, tx))
             }
-            ActorMessage::Discarded(d) => Item::Control(Control::Discarded(d, tx)),
+            ActorMessage::Discarded(d) => Item::Control(Control::Discarded(d, key, tx)),
         };
         Ok(Parcel { item, answer, place: None })
     }

@@ -5,7 +5,7 @@
 
 use std::time::Instant;
 
-use awet_common::protocol::{Discarded, Rollout, WireError};
+use awet_common::protocol::{Discarded, Rollout, SessionKey, WireError};
 
 use crate::buffer::Rows;
 use crate::config::TimeLimit;
@@ -23,6 +23,8 @@ pub enum IngestError {
     Undecodable(WireError),
     #[error("rollout of actor {actor} episode {episode} claims policy version {claimed}, but the newest is {current}")]
     FutureVersion { actor: u32, episode: u64, claimed: u64, current: u64 },
+    #[error("a message for actor {actor} does not carry that actor's session key (register first, or the session lapsed and another caller holds the id)")]
+    Session { actor: u32 },
     #[error("the run is finished")]
     Done,
 }
@@ -118,6 +120,19 @@ impl State {
         rec.next_episode = rec.next_episode.max(through + 1);
         self.episodes_discarded += count;
         Ok(())
+    }
+
+    /// Refuses (and counts) a message for a registered `actor` that does not carry its session
+    /// key; it is not counted against the actor, whom it did not come from. A message for an
+    /// unknown actor is left to the checks that name it.
+    pub(super) fn authenticate(&mut self, actor: u32, key: SessionKey) -> Result<(), IngestError> {
+        match self.actors.get(&actor) {
+            Some(rec) if rec.session != key => {
+                self.rejected += 1;
+                Err(IngestError::Session { actor })
+            }
+            _ => Ok(()),
+        }
     }
 
     /// Counts a message the edge refused (of `actor`, when it names one).

@@ -237,6 +237,8 @@ pub fn assignment(cfg: &Config, obs_dim: usize, act_dim: usize) -> Assignment {
         lockstep: cfg.service.lockstep,
         shm: None,
         next_episode: 0,
+        // Each registration draws its own.
+        session: awet_common::protocol::SessionKey(0),
     }
 }
 

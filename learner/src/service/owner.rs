@@ -88,7 +88,7 @@ impl Owner {
             answered = true;
         }
         loop {
-            if let Some((_, reply)) = &self.held
+            if let Some((_, _, reply)) = &self.held
                 && reply.is_closed()
             {
                 // Its sender went away while it waited: dropped, not stored.
@@ -96,11 +96,11 @@ impl Owner {
                 self.st.abandoned += 1;
                 answered = true;
             }
-            if let Some((r, _)) = &self.held {
+            if let Some((r, _, _)) = &self.held {
                 match self.st.admit(r) {
                     Admission::Held => break,
                     outcome => {
-                        let (_, reply) = self.held.take().expect("held");
+                        let (_, _, reply) = self.held.take().expect("held");
                         self.answer(reply, outcome);
                         answered = true;
                     }
@@ -133,12 +133,17 @@ impl Owner {
     }
 
     /// A rollout taken from the queue: answered now, or held.
-    fn take(&mut self, (r, reply): Envelope) {
+    fn take(&mut self, (r, key, reply): Envelope) {
         self.st.heard();
         if reply.is_closed() {
             // Its sender went away while it was queued: dropped, not stored.
             self.st.abandoned += 1;
             self.publish();
+            return;
+        }
+        if let Err(e) = self.st.authenticate(r.actor, key) {
+            self.publish();
+            let _ = reply.send(Err(e));
             return;
         }
         if let Some(source) = self.st.out_of_bounds(&r) {
@@ -151,7 +156,7 @@ impl Owner {
         self.st.first_after_resume(&r);
         self.st.arrived(&r);
         match self.st.admit(&r) {
-            Admission::Held => self.held = Some((r, reply)),
+            Admission::Held => self.held = Some((r, key, reply)),
             outcome => self.answer(reply, outcome),
         }
     }
@@ -175,8 +180,8 @@ impl Owner {
                 self.publish();
                 let _ = reply.send(result);
             }
-            Control::Discarded(d, reply) => {
-                let result = self.st.discarded(d);
+            Control::Discarded(d, key, reply) => {
+                let result = self.st.authenticate(d.actor, key).and_then(|()| self.st.discarded(d));
                 self.publish();
                 let _ = reply.send(result);
             }
@@ -265,17 +270,19 @@ mod tests {
         // bounded channel guarantees it).
         let (edge, queues) = inbox(st.shape, 8, Snapshot { status: st.status(), done: false, open: false, at: Instant::now() }, weights_rx, None);
         let mut owner = Owner::new(st, queues, rt.handle().clone(), Shutdown::new());
+        let mut keys = Vec::new();
         for actor in [0, 1] {
             let e = edge.clone();
-            let reg = rt.spawn(async move { e.register(Registration { actor, transport: TransportKind::Grpc }).await });
+            let reg = rt.spawn(async move { e.register(Registration { actor, transport: TransportKind::Grpc, previous: None }).await });
             while !reg.is_finished() {
                 owner.serve(Duration::from_millis(5));
             }
+            keys.push(rt.block_on(reg).expect("task").expect("registered").session);
         }
         let send = |actor: u32, episode: u64| {
-            let e = edge.clone();
+            let (e, key) = (edge.clone(), keys[actor as usize]);
             let rt = rt.handle().clone();
-            std::thread::spawn(move || rt.block_on(e.submit(ActorMessage::Rollout(rollout(actor, episode)))))
+            std::thread::spawn(move || rt.block_on(e.submit(ActorMessage::Rollout(rollout(actor, episode)), key)))
         };
         let first = send(0, 0);
         while !first.is_finished() {

@@ -48,6 +48,10 @@ struct SavedActor {
     received: Vec<u64>,
     next_episode: u64,
     discards_through: Option<u64>,
+    /// Its session key (high, low), so the same actor re-registers with a resumed learner
+    /// and no one else can take its id meanwhile.
+    #[serde(default)]
+    session: (u64, u64),
 }
 
 /// What the trainer loop holds between updates besides the agent and the owner's state.
@@ -117,7 +121,7 @@ pub(super) fn snapshot(cfg: &Config, out: &mut RunDir, st: &State, agent: &Agent
         .map(|(&id, r)| {
             let mut received: Vec<u64> = r.received.iter().copied().collect();
             received.sort_unstable();
-            (id, SavedActor { transport: r.transport, kept: r.kept, discarded: r.discarded, rejected: r.rejected, late: r.late, lag: r.lag, received, next_episode: r.next_episode, discards_through: r.discards_through })
+            (id, SavedActor { transport: r.transport, kept: r.kept, discarded: r.discarded, rejected: r.rejected, late: r.late, lag: r.lag, received, next_episode: r.next_episode, discards_through: r.discards_through, session: r.session.halves() })
         })
         .collect();
     let saved = Saved {
@@ -164,6 +168,7 @@ pub(super) fn restore(cfg: &Config, run_dir: &std::path::Path, path: &std::path:
                 next_episode: a.next_episode,
                 discards_through: a.discards_through,
                 resumed: true,
+                session: awet_common::protocol::SessionKey::from_halves(a.session.0, a.session.1),
             };
             (id, rec)
         })

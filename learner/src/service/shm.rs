@@ -95,7 +95,7 @@ pub fn serve(
                     Ok(Some(sample)) => {
                         let h = *sample.user_header();
                         let m = message(*actor, &h, sample.payload());
-                        match m.map_err(|(actor, episode, e)| inbox.reject(Some((actor, episode)), e)).and_then(|m| inbox.parcel(m)) {
+                        match m.map_err(|(actor, episode, e)| inbox.reject(Some((actor, episode)), e)).and_then(|m| inbox.parcel(m, h.session())) {
                             Ok(p) => pending = Some(p),
                             Err(e) => refused(&e),
                         }

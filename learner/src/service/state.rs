@@ -6,7 +6,7 @@
 use std::collections::{BTreeMap, HashSet, VecDeque};
 use std::time::{Duration, Instant};
 
-use awet_common::protocol::{ActorStatus, Assignment, Registration, Shape, Status, TransportKind, WireError};
+use awet_common::protocol::{ActorStatus, Assignment, Registration, SessionKey, Shape, Status, TransportKind, WireError};
 use serde::{Deserialize, Serialize};
 use tracing::{info, warn};
 
@@ -37,6 +37,8 @@ pub(super) struct ActorRecord {
     /// Restored from a checkpoint and not heard from since: its first message may skip the
     /// episodes it ran after the checkpoint (see `resume`).
     pub(super) resumed: bool,
+    /// The secret of its current session, which its messages must carry.
+    pub(super) session: SessionKey,
 }
 
 /// One ingested episode, waiting for its updates to be logged (the first fields of its
@@ -71,7 +73,7 @@ pub(super) fn metrics_line(sum: &Summary, episode: IngestLine, updates: u64, wal
 }
 
 /// Why a registration was refused.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum Refusal {
     #[error("actor_id {0} is not below {MAX_ACTOR_ID}")]
     ActorId(u32),
@@ -87,6 +89,8 @@ pub enum Refusal {
     Finished,
     #[error("shared memory: {0}")]
     Shm(String),
+    #[error("actor_id {actor} is held by a live session (heard from {quiet:.1} s ago); a new caller may take it once that session has been silent for trust.session_timeout_s = {timeout} s, or the same actor re-registers with its session key")]
+    Taken { actor: u32, quiet: f64, timeout: f64 },
 }
 
 /// What the trainer loop does next.
@@ -189,7 +193,7 @@ impl State {
 
     /// Registers (or re-registers) an actor.
     pub(super) fn register(&mut self, r: Registration) -> Result<Assignment, Refusal> {
-        let Registration { actor: actor_id, transport } = r;
+        let Registration { actor: actor_id, transport, .. } = r;
         if actor_id >= MAX_ACTOR_ID {
             return Err(Refusal::ActorId(actor_id));
         }
@@ -201,6 +205,16 @@ impl State {
         };
         if self.cfg.service.lockstep && self.actors.keys().any(|&id| id != actor_id) {
             return Err(Refusal::Lockstep);
+        }
+        // A live session keeps its id: only the same actor (holding its key) gets it again
+        // before the session lapses or says goodbye.
+        let timeout = self.cfg.trust.session_timeout_s;
+        let same = |rec: &ActorRecord| r.previous.is_some_and(|k| k == rec.session);
+        if let Some(rec) = self.actors.get(&actor_id) {
+            let quiet = rec.last_seen.elapsed().as_secs_f64();
+            if !rec.stopped && quiet < timeout && !same(rec) {
+                return Err(Refusal::Taken { actor: actor_id, quiet, timeout });
+            }
         }
         let rec = self.actors.entry(actor_id).or_insert_with(|| ActorRecord {
             transport,
@@ -215,7 +229,13 @@ impl State {
             next_episode: 0,
             discards_through: None,
             resumed: false,
+            session: SessionKey(0),
         });
+        // The same session goes on (a lost reply costs nothing); anyone else starts a new one.
+        if !same(rec) {
+            rec.session = SessionKey::random();
+        }
+        reply.session = rec.session;
         rec.transport = transport;
         rec.last_seen = Instant::now();
         rec.stopped = false;
