@@ -158,6 +158,10 @@ pub fn run(
             let id = RolloutId { actor: actor_id, episode: index, episode_seed: seed, policy_version: current.version, discarded_since_last: unreported };
             let f = transport.ship(&Rollout::from_episode(id, &episode))?;
             unreported = 0;
+            if f == Flow::Ended {
+                summary.finished = true;
+                break;
+            }
             summary.kept += 1;
             last_kept_version = Some(current.version);
             if summary.kept % 50 == 0 {
@@ -166,7 +170,7 @@ pub fn run(
             f
         };
         index += 1;
-        if flow == Flow::Done {
+        if matches!(flow, Flow::Done | Flow::Ended) {
             summary.finished = true;
             break;
         }

@@ -24,6 +24,8 @@ pub struct ShmTransport {
     patience: Duration,
     /// The session registration gave; every sample carries it.
     session: SessionKey,
+    /// Weights received but not yet handed over.
+    newest: Option<Weights>,
 }
 
 impl std::fmt::Debug for ShmTransport {
@@ -48,7 +50,7 @@ impl ShmTransport {
         let rollouts = shm::actor_rollouts(&node, &services.rollouts, len, patience)?;
         let ready = shm::actor_ready(&node, &services.ready)?;
         let weights = shm::actor_weights(&node, &services.weights)?;
-        Ok(ShmTransport { _node: node, rollouts, ready, weights, shape, done: false, buffer: Vec::new(), patience, session: assigned.session })
+        Ok(ShmTransport { _node: node, rollouts, ready, weights, shape, done: false, buffer: Vec::new(), patience, session: assigned.session, newest: None })
     }
 
     /// Sends one sample, and again until the learner's subscriber has it: a send that reached
@@ -70,6 +72,10 @@ impl ShmTransport {
                 let _ = self.ready.notify();
                 return Ok(if self.done { Flow::Done } else { Flow::Continue });
             }
+            // No reader: the learner has not connected yet, or it has finished and gone.
+            if self.refresh_weights() {
+                return Ok(Flow::Ended);
+            }
             if start.elapsed() > Duration::from_secs(30) {
                 return Err("no learner subscribed to the shared-memory rollout service for 30 s".into());
             }
@@ -90,7 +96,14 @@ impl Transport for ShmTransport {
     }
 
     fn poll_weights(&mut self) -> Option<Weights> {
-        let mut newest = None;
+        self.refresh_weights();
+        self.newest.take()
+    }
+}
+
+impl ShmTransport {
+    /// Takes the weights that arrived into `newest`; returns whether the final ones have.
+    fn refresh_weights(&mut self) -> bool {
         loop {
             match self.weights.receive() {
                 Ok(Some(sample)) => {
@@ -98,15 +111,15 @@ impl Transport for ShmTransport {
                     match checked {
                         Ok(w) => {
                             self.done |= w.done;
-                            newest = Some(w);
+                            self.newest = Some(w);
                         }
                         Err(e) => warn!("shared-memory weights refused: {e}"),
                     }
                 }
-                Ok(None) => return newest,
+                Ok(None) => return self.done,
                 Err(e) => {
                     warn!("shared-memory weights: {e:?}");
-                    return newest;
+                    return self.done;
                 }
             }
         }

@@ -10,6 +10,9 @@ pub enum Flow {
     Continue,
     /// The learner has finished.
     Done,
+    /// The learner had finished before the message reached it: not delivered (over shared
+    /// memory, where the learner's reader is gone once the run is over).
+    Ended,
 }
 
 /// A transport between one actor and the learner.

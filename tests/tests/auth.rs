@@ -108,7 +108,7 @@ struct Pki {
     other_ca: std::path::PathBuf,
 }
 
-fn pki(dir: &Path) -> Pki {
+fn pki(dir: &Path, names: &[&str]) -> Pki {
     use rcgen::{BasicConstraints, CertificateParams, DnType, IsCa, Issuer, KeyPair};
     let ca = |name: &str| {
         let mut params = CertificateParams::new(Vec::<String>::new()).expect("params");
@@ -125,7 +125,7 @@ fn pki(dir: &Path) -> Pki {
         let cert = CertificateParams::new(names).expect("params").signed_by(&key, &issuer).expect("signed");
         (cert.pem(), key.serialize_pem())
     };
-    let (cert, key) = leaf(vec!["127.0.0.1".into(), "localhost".into()]);
+    let (cert, key) = leaf(names.iter().map(|n| (*n).to_owned()).collect());
     let (client_cert, client_key) = leaf(vec!["actor".into()]);
     let write = |name: &str, text: &str| {
         let path = dir.join(name);
@@ -150,7 +150,7 @@ fn pki(dir: &Path) -> Pki {
 #[test]
 fn over_tls_with_a_token_and_client_certificates_the_run_completes() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let p = pki(dir.path());
+    let p = pki(dir.path(), &["127.0.0.1", "localhost"]);
     let token_file = dir.path().join("token");
     std::fs::write(&token_file, format!("{TOKEN}\n")).expect("token file");
     let run_dir = dir.path().join("run");
@@ -192,4 +192,114 @@ fn over_tls_with_a_token_and_client_certificates_the_run_completes() {
     let (ok, _) = learner.finish(Duration::from_secs(120));
     assert!(ok, "the learner failed");
     assert_eq!(read_json(&run_dir.join("report.json"))["episodes"], 3);
+}
+
+/// Network namespaces for a test, deleted (with their veth links) when dropped.
+struct Namespaces(Vec<String>);
+
+impl Drop for Namespaces {
+    fn drop(&mut self) {
+        for ns in &self.0 {
+            let _ = Command::new("ip").args(["netns", "del", ns]).status();
+        }
+    }
+}
+
+/// Runs `ip ARGS` (in namespace `ns` when given); the error names the command.
+fn ip(ns: Option<&str>, args: &[&str]) -> Result<(), String> {
+    let mut cmd = Command::new("ip");
+    if let Some(ns) = ns {
+        cmd.args(["netns", "exec", ns, "ip"]);
+    }
+    let out = cmd.args(args).output().map_err(|e| format!("ip {}: {e}", args.join(" ")))?;
+    if out.status.success() { Ok(()) } else { Err(format!("ip {}: {}", args.join(" "), String::from_utf8_lossy(&out.stderr).trim())) }
+}
+
+/// Three hosts: the learner's namespace, linked by its own veth pair to each of two actor
+/// namespaces (10.77.1.0/24 and 10.77.2.0/24; the learner is .1 on both).
+fn three_hosts() -> Result<(Namespaces, [String; 3]), String> {
+    let id = std::process::id();
+    let names = [format!("awet-l-{id}"), format!("awet-a1-{id}"), format!("awet-a2-{id}")];
+    let mut made = Namespaces(Vec::new());
+    for ns in &names {
+        ip(None, &["netns", "add", ns])?;
+        made.0.push(ns.clone());
+        ip(Some(ns), &["link", "set", "lo", "up"])?;
+    }
+    for k in 1..=2 {
+        let (here, there) = (format!("awl{k}-{id}"), format!("awa{k}-{id}"));
+        ip(None, &["link", "add", &here, "type", "veth", "peer", "name", &there])?;
+        ip(None, &["link", "set", &here, "netns", &names[0]])?;
+        ip(None, &["link", "set", &there, "netns", &names[k]])?;
+        for (ns, dev, addr) in [(&names[0], &here, format!("10.77.{k}.1/24")), (&names[k], &there, format!("10.77.{k}.2/24"))] {
+            ip(Some(ns), &["addr", "add", &addr, "dev", dev])?;
+            ip(Some(ns), &["link", "set", dev, "up"])?;
+        }
+    }
+    Ok((made, names))
+}
+
+/// Multi-host for real: the learner in one network namespace and two actors in two others,
+/// each over its own veth link, with TLS and a token (the learner listens on 0.0.0.0, as on a
+/// network). Mid-run one actor's link is cut for 10 s and restored. The run finishes; every
+/// kept rollout is stored once (D_A holds kept × T; the learner's per-actor counts are those
+/// the actors shipped, less any refused as late) and both actors hear the end. Skipped, saying
+/// so, where this machine cannot make network namespaces (it needs root and iproute2).
+#[test]
+fn across_network_namespaces_a_cut_link_loses_nothing() {
+    let (_namespaces, names) = match three_hosts() {
+        Ok(n) => n,
+        Err(e) => {
+            eprintln!("skipped: cannot make network namespaces here ({e})");
+            return;
+        }
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    let p = pki(dir.path(), &["10.77.1.1", "10.77.2.1"]);
+    let token_file = dir.path().join("token");
+    std::fs::write(&token_file, format!("{TOKEN}\n")).expect("token file");
+    let run_dir = dir.path().join("run");
+    let path = |p: &Path| p.to_str().expect("path").to_owned();
+    let budget: u64 = 40;
+    let episodes = format!("online.episodes={budget}");
+    let extra = ["--token-file", &path(&token_file), "--tls-cert", &path(&p.cert), "--tls-key", &path(&p.key), "--set", &episodes, "--set", "online.episode_steps=100", "--set", "trust.session_timeout_s=60"];
+    let inner = learner_cmd(&run_dir, "0.0.0.0:0", &extra);
+    let mut cmd = Command::new("ip");
+    cmd.args(["netns", "exec", &names[0]]).arg(inner.get_program()).args(inner.get_args()).current_dir(repo_root());
+    let learner = Proc::spawn("learner", cmd);
+    let address = wait_for_address(&run_dir, &learner, Duration::from_secs(120));
+    let port = address.rsplit(':').next().expect("a port").to_owned();
+    let actor = |k: usize| {
+        let mut cmd = Command::new("ip");
+        cmd.args(["netns", "exec", &names[k]]).arg(bin("actor")).current_dir(repo_root());
+        cmd.args(["--id", &k.to_string(), "--learner", &format!("https://10.77.{k}.1:{port}"), "--transport", "grpc", "--patience", "120", "--token-file"]).arg(&token_file);
+        cmd.arg("--tls-ca").arg(&p.ca);
+        Proc::spawn(&format!("actor {k}"), cmd)
+    };
+    let (a1, a2) = (actor(1), actor(2));
+    a1.wait_for_line("registered", Duration::from_secs(120));
+    std::thread::sleep(Duration::from_secs(2));
+    let link = format!("awl1-{}", std::process::id());
+    ip(Some(&names[0]), &["link", "set", &link, "down"]).expect("cut the link");
+    std::thread::sleep(Duration::from_secs(10));
+    ip(Some(&names[0]), &["link", "set", &link, "up"]).expect("restore the link");
+    let (ok1, s1) = a1.finish(Duration::from_secs(300));
+    let (ok2, s2) = a2.finish(Duration::from_secs(300));
+    let (ok, _) = learner.finish(Duration::from_secs(120));
+    assert!(ok && ok1 && ok2, "learner {ok}, actor 1 {ok1} ({s1}), actor 2 {ok2} ({s2})");
+    for s in [&s1, &s2] {
+        assert!(s.contains("\"finished\":true"), "{s}");
+    }
+    let status = read_json(&run_dir.join("status.json"));
+    let n = |v: &serde_json::Value, field: &str| v[field].as_u64().unwrap_or_else(|| panic!("{field} in {v}"));
+    assert_eq!((n(&status, "episodes_kept"), n(&status, "rejected")), (budget, 0), "{status}");
+    assert_eq!(n(&status, "agent_buffer"), budget * 100, "D_A holds kept × T: nothing stored twice");
+    let actors = status["actors"].as_array().expect("actors");
+    assert_eq!(actors.iter().map(|a| n(a, "kept")).sum::<u64>(), budget, "{status}");
+    for (k, s) in [(1, &s1), (2, &s2)] {
+        let summary: serde_json::Value = serde_json::from_str(s.lines().last().unwrap_or_default()).expect("the actor's summary");
+        let rec = actors.iter().find(|a| n(a, "id") == k).unwrap_or_else(|| panic!("actor {k} in {status}"));
+        // Every rollout shipped arrived once: stored, or refused as late after the budget.
+        assert_eq!(n(&summary, "kept"), n(rec, "kept") + n(rec, "late"), "actor {k}: {summary} vs {rec}");
+    }
 }

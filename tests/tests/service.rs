@@ -171,14 +171,14 @@ two_actor_tests! {
 
 /// SAC's Gaussian policy reaches actors over both transports (each samples it to explore), and
 /// the run keeps every count straight as with the deterministic bases.
-/// Three shared-memory and three gRPC actors under backpressure: every actor's share of the
+/// Eight shared-memory and eight gRPC actors under backpressure: every actor's share of the
 /// stored rollouts is within 2× of the mean (one rollout service per shm actor, read in turn;
 /// with one service for all, its first publisher's queue was always read first and two of three
-/// shm actors stored nothing).
+/// shm actors stored nothing), and every actor sees the end (none quits held back).
 #[test]
-fn in_process_six_actors_share_the_learner_fairly() {
-    let budget = 60;
-    let transports = ["shm", "shm", "shm", "grpc", "grpc", "grpc"];
+fn in_process_sixteen_actors_share_the_learner_fairly() {
+    let budget = 96;
+    let transports = ["shm", "grpc"].repeat(8);
     let (status, _) = run_actors(Mode::InProcess, "deploy/configs/pendulum.toml", budget, &[], &transports);
     // What the learner stored of each actor (ids 0-5, in the order of `transports`).
     let actors = status["actors"].as_array().expect("actors");
@@ -186,7 +186,7 @@ fn in_process_six_actors_share_the_learner_fairly() {
     assert_eq!(kept.iter().sum::<u64>(), budget);
     let mean = budget as f64 / transports.len() as f64;
     eprintln!("kept per actor ({transports:?}): {kept:?}");
-    for (k, t) in kept.iter().zip(transports) {
+    for (k, t) in kept.iter().zip(&transports) {
         assert!((*k as f64) >= mean / 2.0 && (*k as f64) <= 2.0 * mean, "a {t} actor stored {k} of {budget} (mean {mean}): {kept:?}");
     }
 }

@@ -52,11 +52,13 @@ pub fn serve(
         }
     };
     // Messages go into the same inbox as gRPC's. While the inbox's queue is full, one message
-    // waits here, in the queue's line, this thread stops reading, the iceoryx2 queues fill and
-    // the publishers block; it keeps publishing weights meanwhile. Shared memory has no
+    // per shm actor waits here, each holding its own place in the queue's line as each gRPC
+    // call does (so eight shm actors have eight places, not the one of their reader thread);
+    // an actor whose message waits is not read, its iceoryx2 queue fills and its publisher
+    // blocks. This thread keeps publishing weights meanwhile. Shared memory has no
     // acknowledgement, so the owner's answers are not waited for (which would serialize the
     // two threads); refusals are logged as they come.
-    let mut pending: Option<Parcel> = None;
+    let mut pending: Vec<Option<Parcel>> = Vec::new();
     let mut answers: VecDeque<Answer> = VecDeque::new();
     let mut last_connect = std::time::Instant::now();
     // Each shared-memory actor's own rollout service, read in turn.
@@ -67,6 +69,7 @@ pub fn serve(
         while let Ok((actor, answer)) = opens.try_recv() {
             busy = true;
             let _ = answer.send(open_actor(&node, port, max_actors, buffer, actor, &mut actors));
+            pending.resize_with(actors.len(), || None);
         }
         // New subscribers get the newest weights (history) when connections update.
         if last_connect.elapsed() > Duration::from_millis(10) {
@@ -85,37 +88,46 @@ pub fn serve(
                 warn!("shared-memory weights v{}: {e}", w.version);
             }
         }
-        // The actor after the one last read goes first, so under backpressure every actor
-        // gets its turn.
-        if pending.is_none() {
-            for k in 0..actors.len() {
-                let i = (turn + 1 + k) % actors.len();
-                let (actor, subscriber) = &actors[i];
-                match subscriber.receive() {
-                    Ok(Some(sample)) => {
-                        let h = *sample.user_header();
-                        let m = message(*actor, &h, sample.payload());
-                        match m.map_err(|(actor, episode, e)| inbox.reject(Some((actor, episode)), e)).and_then(|m| inbox.parcel(m, h.session())) {
-                            Ok(p) => pending = Some(p),
-                            Err(e) => refused(&e),
-                        }
-                        turn = i;
-                        break;
+        // One sample from each actor that has none waiting.
+        for ((actor, subscriber), slot) in actors.iter().zip(pending.iter_mut()) {
+            if slot.is_some() {
+                continue;
+            }
+            match subscriber.receive() {
+                Ok(Some(sample)) => {
+                    busy = true;
+                    let h = *sample.user_header();
+                    let m = message(*actor, &h, sample.payload());
+                    match m.map_err(|(actor, episode, e)| inbox.reject(Some((actor, episode)), e)).and_then(|m| inbox.parcel(m, h.session())) {
+                        Ok(p) => *slot = Some(p),
+                        Err(e) => refused(&e),
                     }
-                    Ok(None) => {}
-                    Err(e) => warn!("shared-memory receive from actor {actor}: {e:?}"),
                 }
+                Ok(None) => {}
+                Err(e) => warn!("shared-memory receive from actor {actor}: {e:?}"),
             }
         }
-        if let Some(p) = pending.take() {
-            // Waits up to 1 ms for room in the queue, then looks at the weights again.
-            busy = true;
-            match inbox.offer(runtime, p, Duration::from_millis(1)) {
-                Ok(Offered::Delivered(answer)) => answers.push_back(answer),
-                Ok(Offered::Waiting(p)) => pending = Some(p),
+        // Offer each waiting message, the actor after the one last delivered first; once in
+        // line, the queue serves them in the order they joined it. None blocks, except that
+        // when nothing else moved, the first waits up to 1 ms for its place (woken as soon as
+        // the owner takes one), then the weights are looked at again.
+        let mut blocked = false;
+        for k in 0..pending.len() {
+            let i = (turn + 1 + k) % pending.len();
+            let Some(p) = pending[i].take() else { continue };
+            let wait = if busy || blocked { Duration::ZERO } else { Duration::from_millis(1) };
+            blocked |= !wait.is_zero();
+            match inbox.offer(runtime, p, wait) {
+                Ok(Offered::Delivered(answer)) => {
+                    answers.push_back(answer);
+                    busy = true;
+                    turn = i;
+                }
+                Ok(Offered::Waiting(p)) => pending[i] = Some(p),
                 Err(e) => refused(&e),
             }
         }
+        busy |= blocked;
         while let Some(answer) = answers.front_mut() {
             match answer.try_recv() {
                 Ok(Err(e)) => refused(&e),
@@ -124,7 +136,8 @@ pub fn serve(
             }
             answers.pop_front();
         }
-        // Idle: sleep until an actor's notify, or 1 ms to look at the weights.
+        // Idle, or every waiting message still in line: sleep until an actor's notify, or 1 ms
+        // to look at the weights and the line again.
         if !busy
             && let Err(e) = ready.timed_wait(|_| {}, Duration::from_millis(1))
         {
