@@ -386,6 +386,7 @@ fn render(ledger: &Path, records: &[Record], plots: Option<(&Path, &str)>) -> an
             superseded.join("; ")
         );
     }
+    early_termination(&mut md, &gs);
     let _ = writeln!(md, "\n### Paired Wilcoxon signed-rank tests\n");
     let _ = writeln!(md, "Between settings of one task and budget, over the seeds both ran; with n pairs the smallest possible two-sided p is 2/2ⁿ (0.25 for 3 seeds), so 3 seeds cannot show significance at 0.05.\n");
     let _ = writeln!(md, "| task | episodes | A | B | seeds | mean A − B (points) | W+ | p |");
@@ -439,6 +440,44 @@ fn render(ledger: &Path, records: &[Record], plots: Option<(&Path, &str)>) -> an
         }
     }
     Ok(md)
+}
+
+/// Episodes ET discarded in a run (its `report.json`), if the file says.
+fn discarded(r: &Record) -> Option<u64> {
+    let text = std::fs::read_to_string(Path::new(&r.run_dir).join("report.json")).ok()?;
+    serde_json::from_str::<serde_json::Value>(&text).ok()?.get("discarded")?.as_u64()
+}
+
+/// The settings with ET on: what it discarded per seed and as a share of the attempted
+/// episodes; and, per task, whether it discarded anything at all (on some tasks it never fires,
+/// and then their rows without ET differ from the others by the runs' chance alone).
+fn early_termination(md: &mut String, gs: &[Group<'_>]) {
+    let with_et: Vec<(&Group<'_>, Vec<Option<u64>>)> = gs
+        .iter()
+        .filter(|g| g.agent.as_ref().is_some_and(|a| a.awet && !a.ablations.iter().any(|x| x == "no_ET")))
+        .map(|g| (g, g.runs.iter().map(|r| discarded(r)).collect()))
+        .collect();
+    if with_et.is_empty() {
+        return;
+    }
+    let _ = writeln!(md, "\n### Early termination: episodes discarded\n");
+    let _ = writeln!(md, "Settings with ET on, from each run's `report.json`: the episodes ET discarded per seed, and their share of the episodes attempted (kept + discarded) over the seeds.\n");
+    let _ = writeln!(md, "| task | setting | episodes | discarded per seed | share of attempts |");
+    let _ = writeln!(md, "|---|---|---|---|---|");
+    for (g, d) in &with_et {
+        let per_seed: Vec<String> = g.runs.iter().zip(d).map(|(r, d)| format!("{}: {}", r.seed, d.map_or("–".to_owned(), |n| n.to_string()))).collect();
+        let (gone, kept): (u64, u64) = g.runs.iter().zip(d).filter_map(|(r, d)| d.map(|n| (n, r.episodes))).fold((0, 0), |(a, b), (n, k)| (a + n, b + k));
+        let share = if gone + kept == 0 { "–".to_owned() } else { format!("{:.1}%", 100.0 * gone as f64 / (gone + kept) as f64) };
+        let _ = writeln!(md, "| {} | {} | {} | {} | {share} |", g.task, g.setting, g.episodes, per_seed.join(", "));
+    }
+    let mut tasks: Vec<&str> = with_et.iter().map(|(g, _)| g.task.as_str()).collect();
+    tasks.dedup();
+    for task in tasks {
+        let runs: Vec<Option<u64>> = with_et.iter().filter(|(g, _)| g.task == task).flat_map(|(_, d)| d.iter().copied()).collect();
+        if !runs.is_empty() && runs.iter().all(|d| *d == Some(0)) {
+            let _ = writeln!(md, "\nOn {task}, ET discarded no episode in any of its {} runs with ET on: there, the rows without ET differ from those with it by the runs' chance, not by ET.", runs.len());
+        }
+    }
 }
 
 /// `page` with the block between the markers replaced by `block` (appended if it has none).
@@ -539,6 +578,25 @@ mod tests {
 
     /// Two settings × two seeds through the whole report: rows with mean ± std, one paired
     /// test over the shared seeds, and a plot of the curves read from the run directories.
+    /// ET's discards by setting, and the note for a task where it never fired.
+    #[test]
+    fn early_termination_is_read_from_the_runs() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let config = "algo = \"td3\"\npreset = \"paper\"\n[awet]\nenabled = true\n[online]\nepisodes = 10\n";
+        let records: Vec<Record> = (0..2).map(|seed| record(dir.path(), "r-awet", seed, 0.9, config, 10, "")).collect();
+        let write = |r: &Record, n: u64| std::fs::write(Path::new(&r.run_dir).join("report.json"), format!("{{\"discarded\": {n}}}")).expect("report");
+        for r in &records {
+            write(r, 0);
+        }
+        let md = render(Path::new("ledger.jsonl"), &records, None).expect("render");
+        assert!(md.contains("| reacher | r-awet | 10 | 0: 0, 1: 0 | 0.0% |"), "{md}");
+        assert!(md.contains("On reacher, ET discarded no episode in any of its 2 runs with ET on"), "{md}");
+        write(&records[1], 10);
+        let md = render(Path::new("ledger.jsonl"), &records, None).expect("render");
+        assert!(md.contains("| reacher | r-awet | 10 | 0: 0, 1: 10 | 33.3% |"), "{md}");
+        assert!(!md.contains("ET discarded no episode"), "{md}");
+    }
+
     #[test]
     fn report_from_a_ledger() {
         let dir = tempfile::tempdir().expect("tempdir");
