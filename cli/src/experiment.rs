@@ -84,6 +84,12 @@ pub struct Record {
     /// before the learner reported it.
     #[serde(default)]
     pub commit: String,
+    /// The run's best evaluation and the kept episodes it came at (from its `eval.jsonl`);
+    /// absent in records written before the ledger had them (`awet report` reads the file).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub best_success_rate: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub best_at_episode: Option<u64>,
 }
 
 /// The runs of a plan, in order: settings, then grid points, then seeds.
@@ -213,6 +219,7 @@ fn execute(run: &Run, hash: &str, run_dir: &Path, update_threads: usize) -> anyh
     let text = std::fs::read_to_string(run_dir.join("report.json")).context("report.json")?;
     let r: serde_json::Value = serde_json::from_str(&text).context("report.json")?;
     let f = |k: &str| r[k].as_f64().ok_or_else(|| anyhow!("report.json has no {k}"));
+    let best = crate::report::best(&run_dir.display().to_string());
     Ok(Record {
         hash: hash.to_owned(),
         name: run.name.clone(),
@@ -231,6 +238,8 @@ fn execute(run: &Run, hash: &str, run_dir: &Path, update_threads: usize) -> anyh
         finished_at: SystemTime::now().duration_since(SystemTime::UNIX_EPOCH).map_or(0, |d| d.as_secs()),
         machine: machine(),
         commit: r["commit"].as_str().unwrap_or_default().to_owned(),
+        best_success_rate: best.map(|b| b.1 / 100.0),
+        best_at_episode: best.map(|b| b.0),
     })
 }
 

@@ -265,6 +265,11 @@ pub fn wilcoxon(diffs: &[f64]) -> Option<(f64, f64, usize)> {
     Some((w_plus, extreme.count() as f64 / (1u64 << n) as f64, n))
 }
 
+/// A run's best evaluation, `(episodes_kept, success %)`, the first on ties (its `eval.jsonl`).
+pub fn best(run_dir: &str) -> Option<(u64, f64)> {
+    curve(run_dir)?.into_iter().fold(None, |b: Option<(u64, f64)>, p| if b.is_none_or(|b| p.1 > b.1) { Some(p) } else { b })
+}
+
 /// `(episodes_kept, success %)` of each evaluation in a run's `eval.jsonl`.
 fn curve(run_dir: &str) -> Option<Vec<(u64, f64)>> {
     let text = std::fs::read_to_string(Path::new(run_dir).join("eval.jsonl")).ok()?;
@@ -365,8 +370,8 @@ fn render(ledger: &Path, records: &[Record], plots: Option<(&Path, &str)>) -> an
         distinct(records.iter().map(|r| if r.commit.is_empty() { "not recorded" } else { r.commit.as_str() })),
     );
     let _ = writeln!(md, "### Success by setting (Table I and the ablation tables)\n");
-    let _ = writeln!(md, "| task | setting | agent | episodes | seeds | success | return | paper, 2000 episodes (Table I unless named) |");
-    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(md, "| task | setting | agent | episodes | seeds | success | return | best evaluation, at episode | paper, 2000 episodes (Table I unless named) |");
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|");
     for g in &gs {
         let success = spread(&g.success(), 1, "%");
         let (ret, _) = mean_std(&g.runs.iter().map(|r| r.mean_return).collect::<Vec<_>>());
@@ -376,7 +381,10 @@ fn render(ledger: &Path, records: &[Record], plots: Option<(&Path, &str)>) -> an
             .map(|r| if r.episodes < g.episodes { format!("{} (stopped at {} kept)", r.seed, r.episodes) } else { r.seed.to_string() })
             .collect();
         let paper = g.agent.as_ref().and_then(|a| a.paper(&g.task)).unwrap_or("–");
-        let _ = writeln!(md, "| {} | {} | {} | {} | {} | {success} | {ret:.2} | {paper} |", g.task, g.setting, g.label(), g.episodes, seeds.join(", "));
+        // Each seed's best evaluation (the final stays the result): its success and episode.
+        let bests: Vec<String> = g.runs.iter().filter_map(|r| best(&r.run_dir)).map(|(e, s)| format!("{s:.0}% at {e}")).collect();
+        let bests = if bests.is_empty() { "–".to_owned() } else { bests.join(", ") };
+        let _ = writeln!(md, "| {} | {} | {} | {} | {} | {success} | {ret:.2} | {bests} | {paper} |", g.task, g.setting, g.label(), g.episodes, seeds.join(", "));
     }
     let superseded: Vec<String> = gs.iter().filter(|g| g.superseded > 0).map(|g| format!("{} {} ({} episodes): {}", g.task, g.setting, g.episodes, g.superseded)).collect();
     if !superseded.is_empty() {
@@ -573,6 +581,8 @@ mod tests {
             finished_at: 0,
             machine: "test".into(),
             commit: commit.into(),
+            best_success_rate: None,
+            best_at_episode: None,
         }
     }
 
@@ -611,7 +621,7 @@ mod tests {
         }
         let plots = dir.path().join("plots");
         let md = render(Path::new("ledger.jsonl"), &records, Some((&plots, "plots"))).expect("render");
-        assert!(md.contains("| reacher | r-awet | AWET-TD3 (reference) | 10 | 0, 1 | 80.0 ± 14.1% | -2.00 | 100% (−1.9) |"), "{md}");
+        assert!(md.contains("| reacher | r-awet | AWET-TD3 (reference) | 10 | 0, 1 | 80.0 ± 14.1% | -2.00 | 90% at 10, 70% at 10 | 100% (−1.9) |"), "{md}");
         assert!(md.contains("| reacher | r-td3 | TD3 | 10 | 0, 1 (stopped at 7 kept) | 40.0 ± 14.1% |"), "{md}");
         assert!(md.contains("| reacher | r-awet | 10 | 50 ± 0 s | 500 s |"), "{md}");
         assert!(md.contains("Machines: test. Learner commits: 0123456789ab; not recorded."), "{md}");

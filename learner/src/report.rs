@@ -40,6 +40,11 @@ pub struct Report {
     /// Kept episodes at the first evaluation that reached the final success rate's level of
     /// 95% (None if none did).
     pub first_episode_at_95: Option<usize>,
+    /// The best of the run's evaluations (the one after the offline stage, the periodic ones
+    /// and the final one) and the kept episodes it came at, the first on ties; the final
+    /// evaluation stays the run's result.
+    pub best_success_rate: Option<f64>,
+    pub best_at_episode: Option<usize>,
     /// A service run resumed from a checkpoint: episode indices its actors ran after that
     /// checkpoint whose data the resumed learner does not have.
     #[serde(skip_serializing_if = "is_zero_u64")]
@@ -69,6 +74,8 @@ impl Report {
             offline_seconds: 0.0,
             wall_seconds: 0.0,
             first_episode_at_95: None,
+            best_success_rate: None,
+            best_at_episode: None,
             lost_after_checkpoint: 0,
             commit: crate::BUILD_COMMIT,
         }

@@ -34,6 +34,9 @@ pub struct Position {
     pub eval_bytes: u64,
     pub wall_seconds: f64,
     pub first_at_95: Option<usize>,
+    /// The best evaluation so far: success rate and kept episodes (the first, on ties).
+    #[serde(default)]
+    pub best: Option<(f64, usize)>,
 }
 
 /// An open run directory; `start` is when the run began (its wall clock).
@@ -45,6 +48,8 @@ pub struct RunDir {
     evals: BufWriter<File>,
     /// Kept episodes at the first evaluation with at least 95% success.
     first_at_95: Option<usize>,
+    /// The best evaluation: success rate and kept episodes (the first, on ties).
+    best: Option<(f64, usize)>,
 }
 
 /// Holds `RUN_DIR/lock` for as long as it lives: one learner per run directory.
@@ -101,7 +106,7 @@ impl RunDir {
         std::fs::write(path.join("config.toml"), toml::to_string_pretty(cfg).unwrap_or_default()).map_err(&io)?;
         let metrics = BufWriter::new(File::create(path.join("metrics.jsonl")).map_err(&io)?);
         let evals = BufWriter::new(File::create(path.join("eval.jsonl")).map_err(&io)?);
-        Ok(RunDir { path: path.to_owned(), start, metrics, evals, first_at_95: None })
+        Ok(RunDir { path: path.to_owned(), start, metrics, evals, first_at_95: None, best: None })
     }
 
     /// The first of [`RUN_FILES`] (or the checkpoints) that `path` holds: it holds a run.
@@ -145,14 +150,14 @@ impl RunDir {
         let evals = open("eval.jsonl", at.eval_bytes)?;
         let _ = std::fs::remove_file(path.join("report.json"));
         let start = Instant::now().checked_sub(std::time::Duration::from_secs_f64(at.wall_seconds)).unwrap_or_else(Instant::now);
-        Ok(RunDir { path: path.to_owned(), start, metrics, evals, first_at_95: at.first_at_95 })
+        Ok(RunDir { path: path.to_owned(), start, metrics, evals, first_at_95: at.first_at_95, best: at.best })
     }
 
     /// Flushes both files and says where the run stands in them, for a checkpoint.
     pub fn position(&mut self) -> Result<Position, TrainError> {
         self.flush()?;
         let len = |name: &str| std::fs::metadata(self.path.join(name)).map(|m| m.len()).map_err(io_error(&self.path));
-        Ok(Position { metrics_bytes: len("metrics.jsonl")?, eval_bytes: len("eval.jsonl")?, wall_seconds: self.elapsed(), first_at_95: self.first_at_95 })
+        Ok(Position { metrics_bytes: len("metrics.jsonl")?, eval_bytes: len("eval.jsonl")?, wall_seconds: self.elapsed(), first_at_95: self.first_at_95, best: self.best })
     }
 
     pub fn path(&self) -> &Path {
@@ -172,6 +177,9 @@ impl RunDir {
 
     /// Appends an evaluation to `eval.jsonl` and flushes both files.
     pub fn eval_line(&mut self, episodes_kept: usize, updates: u64, report: &EvalReport) -> Result<(), TrainError> {
+        if self.best.is_none_or(|(s, _)| report.success_rate > s) {
+            self.best = Some((report.success_rate, episodes_kept));
+        }
         let line = EvalLine { episodes_kept, updates, wall_seconds: self.elapsed(), report };
         let text = serde_json::to_string(&line).unwrap_or_default();
         let io = io_error(&self.path);
@@ -204,7 +212,8 @@ impl RunDir {
     /// `report.json`.
     pub fn finish(&mut self, report: Report) -> Result<Report, TrainError> {
         self.metrics.flush().map_err(io_error(&self.path))?;
-        let report = Report { wall_seconds: self.elapsed(), first_episode_at_95: self.first_at_95, ..report };
+        let (best_success_rate, best_at_episode) = self.best.map_or((None, None), |(s, e)| (Some(s), Some(e)));
+        let report = Report { wall_seconds: self.elapsed(), first_episode_at_95: self.first_at_95, best_success_rate, best_at_episode, ..report };
         std::fs::write(self.path.join("report.json"), serde_json::to_string_pretty(&report).unwrap_or_default()).map_err(io_error(&self.path))?;
         Ok(report)
     }

@@ -27,4 +27,16 @@ fn awet_learns_pendulum_in_50_episodes() {
     }
     assert_eq!(report.episodes, 50);
     assert!(report.success_rate >= 0.8, "success {} after 50 episodes", report.success_rate);
+    // The best of the run's evaluations (after the offline stage, at 25, at 50) and where it
+    // came, beside the final one.
+    let curve: Vec<(usize, f64)> = std::fs::read_to_string(run.join("eval.jsonl"))
+        .expect("eval.jsonl")
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).expect("a line"))
+        .map(|v| (v["episodes_kept"].as_u64().expect("episodes") as usize, v["success_rate"].as_f64().expect("success")))
+        .collect();
+    let top = curve.iter().map(|p| p.1).fold(f64::MIN, f64::max);
+    let first = curve.iter().find(|p| p.1 == top).map(|p| p.0);
+    assert_eq!((report.best_success_rate, report.best_at_episode), (Some(top), first), "{curve:?}");
+    assert!(top >= report.success_rate);
 }
