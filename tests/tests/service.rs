@@ -396,7 +396,8 @@ fn wait_for_kept(url: &str, n: u64, timeout: Duration, learner: &Proc) {
 }
 
 /// SIGINT to one actor stops it cleanly while the run goes on: it says goodbye and exits 0.
-/// SIGTERM to the learner then stops the learner and the other actor within 5 s: both exit 0,
+/// SIGTERM to the learner then stops the learner and the other actor promptly (about 3 s on a
+/// quiet machine; the bound here is 15 s, since a loaded CI machine ran 3× slower): both exit 0,
 /// every shipped rollout is accounted for, both goodbyes are counted, the policy is written and
 /// no final evaluation is made (so no `report.json`).
 #[test]
@@ -409,7 +410,7 @@ fn sigint_and_sigterm_stop_actors_and_the_learner_cleanly() {
     let shm = actor(1, &url, "shm");
     wait_for_kept(&url, 4, LIMIT, &l);
     grpc.signal("INT");
-    let (ok, out) = grpc.finish(Duration::from_secs(5));
+    let (ok, out) = grpc.finish(Duration::from_secs(30));
     assert!(ok, "the actor stopped by SIGINT exited with an error");
     let first = summary(&out);
     assert!(first["stopped"].as_bool().unwrap_or(false), "{first}");
@@ -418,11 +419,11 @@ fn sigint_and_sigterm_stop_actors_and_the_learner_cleanly() {
     wait_for_kept(&url, n + 2, LIMIT, &l);
     let t0 = std::time::Instant::now();
     l.signal("TERM");
-    let (ok, _) = l.finish(Duration::from_secs(5));
+    let (ok, _) = l.finish(Duration::from_secs(15));
     assert!(ok, "the learner stopped by SIGTERM exited with an error");
-    let (ok, out) = shm.finish(Duration::from_secs(5));
+    let (ok, out) = shm.finish(Duration::from_secs(15));
     assert!(ok, "the other actor exited with an error");
-    assert!(t0.elapsed() < Duration::from_secs(5), "stopping took {:?}", t0.elapsed());
+    assert!(t0.elapsed() < Duration::from_secs(15), "stopping took {:?}", t0.elapsed());
     let second = summary(&out);
     assert!(second["finished"].as_bool().unwrap_or(false), "the learner's end reached the actor: {second}");
 
