@@ -5,7 +5,7 @@
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use awet_common::protocol::{ActorMessage, Assignment, Discarded, Registration, Rollout, SessionKey, Shape, TransportKind, Weights};
+use awet_common::protocol::{Assignment, Discarded, Registration, Rollout, SessionKey, Shape, TransportKind, Weights};
 use awet_proto::v1 as pb;
 use awet_proto::auth::Bearer;
 use awet_proto::v1::learner_client::LearnerClient;
@@ -324,7 +324,8 @@ impl GrpcTransport {
 
 impl Transport for GrpcTransport {
     fn ship(&mut self, r: &Rollout) -> Result<Flow, String> {
-        self.send(pb::ActorMessage { kind: Some(pb::actor_message::Kind::Rollout(r.into())), session: self.session.to_bytes() })
+        // `send` seals every attempt with the session of that attempt.
+        self.send(pb::ActorMessage { kind: Some(pb::actor_message::Kind::Rollout(r.into())), session: Vec::new() })
     }
 
     fn report(&mut self, d: &Discarded) -> Result<Flow, String> {
@@ -332,7 +333,7 @@ impl Transport for GrpcTransport {
             // The learner may be gone already: do not wait long for it.
             self.patience = self.patience.min(Duration::from_secs(3));
         }
-        self.send(pb::ActorMessage::sealed(&ActorMessage::Discarded(*d), self.session))
+        self.send(pb::ActorMessage { kind: Some(pb::actor_message::Kind::Discarded(d.into())), session: Vec::new() })
     }
 
     fn poll_weights(&mut self) -> Option<Weights> {
