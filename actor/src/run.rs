@@ -4,13 +4,10 @@
 
 use std::time::{Duration, Instant};
 
-use awet_common::policy::{episode_seed, SeedStream};
 use awet_common::protocol::{Assignment, Discarded, Rollout, RolloutId, Shape, Weights};
-use awet_common::rollout::{roll_out, Episode, RolloutScratch};
+use awet_common::rollout::{Episode, RolloutScratch};
 use awet_common::shutdown::Shutdown;
 use awet_common::tasks::{AnyEnv, Env};
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use tracing::{info, info_span, warn};
 
@@ -86,7 +83,6 @@ pub fn run(
     }
     let spec = reply.rollout_spec();
     let mut summary = Summary { id: actor_id, transport: transport_name.to_owned(), ..Summary::default() };
-    let mut rng = ChaCha8Rng::seed_from_u64(reply.run_seed ^ ((actor_id as u64 + 1) << 32) ^ reply.next_episode);
     let (mut scratch, mut episode) = (RolloutScratch::default(), Episode::default());
 
     // The first weights: wait for them (there is nothing to roll out before).
@@ -138,9 +134,9 @@ pub fn run(
             }
             continue;
         }
-        let attempt = actor_id as u64 + index * reply.seed_stride.max(1);
-        let seed = episode_seed(reply.run_seed, SeedStream::Train, attempt);
-        roll_out(&mut env, &mut current.policy, &spec, seed, &mut rng, &mut scratch, &mut episode).map_err(|e| e.to_string())?;
+        // Each episode has its own seeds (reset and noise), so the learner can replay it.
+        let seeds = reply.episode_seeds(actor_id, index);
+        seeds.roll_out(&mut env, &mut current.policy, &spec, &mut scratch, &mut episode).map_err(|e| e.to_string())?;
         let flow = if episode.failed {
             summary.failed += 1;
             Flow::Continue
@@ -155,7 +151,7 @@ pub fn run(
                 Flow::Continue
             }
         } else {
-            let id = RolloutId { actor: actor_id, episode: index, episode_seed: seed, policy_version: current.version, discarded_since_last: unreported };
+            let id = RolloutId { actor: actor_id, episode: index, episode_seed: seeds.reset, policy_version: current.version, discarded_since_last: unreported };
             let f = transport.ship(&Rollout::from_episode(id, &episode))?;
             unreported = 0;
             if f == Flow::Ended {

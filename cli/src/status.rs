@@ -49,13 +49,18 @@ pub fn status(a: StatusArgs) -> Result<(), Failure> {
     if s.withheld_policies > 0 {
         println!("withheld policies   {} (a non-finite weight: not broadcast)", s.withheld_policies);
     }
+    if s.replayed > 0 {
+        println!("replayed rollouts   {} ({} not as sent; {:.1} ms each)", s.replayed, s.replay_mismatches, 1e3 * s.replay_seconds);
+    }
     if s.idle_seconds >= 10.0 {
         println!("idle                no actor has sent anything for {:.0} s", s.idle_seconds);
     }
     println!("wall time           {:.0} s", s.wall_seconds);
-    println!("{:>5} {:>9} {:>8} {:>10} {:>9} {:>5} {:>10}", "actor", "transport", "kept", "discarded", "rejected", "lag", "last seen");
+    println!("{:>5} {:>9} {:>8} {:>10} {:>9} {:>9} {:>5} {:>10}", "actor", "transport", "kept", "discarded", "rejected", "replayed", "lag", "last seen");
     for r in &s.actors {
-        println!("{:>5} {:>9} {:>8} {:>10} {:>9} {:>5} {:>9.1}s", r.id, r.transport.name(), r.kept, r.discarded, r.rejected, r.lag, r.last_seen_seconds);
+        let cut = if r.banned { "  cut off: its replays differed" } else { "" };
+        let replayed = format!("{}/{}", r.replayed, r.replayed + r.replay_mismatches);
+        println!("{:>5} {:>9} {:>8} {:>10} {:>9} {:>9} {:>5} {:>9.1}s{cut}", r.id, r.transport.name(), r.kept, r.discarded, r.rejected, replayed, r.lag, r.last_seen_seconds);
     }
     Ok(())
 }

@@ -49,6 +49,8 @@ pub enum SeedStream {
     Demos = 1,
     Eval = 2,
     Train = 3,
+    /// The exploration noise of an actor's training episodes (one generator per episode).
+    Noise = 4,
 }
 
 /// The seed of episode `index` of `stream` under `base`.

@@ -8,11 +8,14 @@
 //! agree, finite numbers, a task that exists), and [`Rollout::check`] / [`Weights::check`] check
 //! it against the run (T, the task's sizes), which only the receiver knows.
 
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use crate::policy::{episode_seed, SeedStream};
 use crate::mlp::{Dense, MlpPolicy};
-use crate::rollout::{EarlyTermination, Episode, RolloutSpec};
-use crate::tasks::TaskName;
+use crate::rollout::{roll_out, EarlyTermination, Episode, RolloutScratch, RolloutSpec};
+use crate::tasks::{AnyEnv, EnvError, TaskName};
 
 /// A message field that does not hold what the protocol allows.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -154,6 +157,15 @@ pub struct Assignment {
 }
 
 impl Assignment {
+    /// The seeds of episode `index` of `actor`: the environment's reset seed (attempt
+    /// `actor + index × seed_stride` of the run's training stream) and the seed of the episode's
+    /// own exploration-noise generator (the same attempt of the noise stream). Both depend on
+    /// nothing but the episode, so the learner can replay any episode it is sent.
+    pub fn episode_seeds(&self, actor: u32, index: u64) -> EpisodeSeeds {
+        let attempt = (actor as u64).wrapping_add(index.wrapping_mul(self.seed_stride.max(1)));
+        EpisodeSeeds { reset: episode_seed(self.run_seed, SeedStream::Train, attempt), noise: episode_seed(self.run_seed, SeedStream::Noise, attempt) }
+    }
+
     /// What one episode of this assignment needs besides the policy.
     pub fn rollout_spec(&self) -> RolloutSpec {
         RolloutSpec { episode_steps: self.shape.steps, exploration_sigma: self.exploration_sigma, early_termination: self.early_termination.clone() }
@@ -214,6 +226,24 @@ pub struct Rollout {
     pub act: Vec<f32>,
     pub rew: Vec<f32>,
     pub next_obs: Vec<f32>,
+}
+
+/// The seeds one actor episode is rolled out from (see [`Assignment::episode_seeds`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EpisodeSeeds {
+    /// The environment's reset seed (a rollout's `episode_seed`).
+    pub reset: u64,
+    /// The seed of the episode's exploration-noise generator (ChaCha8).
+    pub noise: u64,
+}
+
+impl EpisodeSeeds {
+    /// Rolls out the episode these seeds name into `out`: what an actor ships, and what the
+    /// learner's replay check runs again.
+    pub fn roll_out(&self, env: &mut AnyEnv, policy: &mut MlpPolicy, spec: &RolloutSpec, scratch: &mut RolloutScratch, out: &mut Episode) -> Result<(), EnvError> {
+        let mut rng = ChaCha8Rng::seed_from_u64(self.noise);
+        roll_out(env, policy, spec, self.reset, &mut rng, scratch, out)
+    }
 }
 
 /// Who shipped a rollout, and with what.
@@ -360,6 +390,16 @@ pub struct ActorStatus {
     pub last_seen_seconds: f64,
     /// Said goodbye.
     pub stopped: bool,
+    /// Its rollouts the learner replayed (`trust.verify_fraction`) and found as sent, and
+    /// those whose replay differed (rejected).
+    #[serde(default)]
+    pub replayed: u64,
+    #[serde(default)]
+    pub replay_mismatches: u64,
+    /// Cut off for `trust.verify_strikes` mismatches: its session is revoked and its id refused
+    /// for the rest of the run.
+    #[serde(default)]
+    pub banned: bool,
 }
 
 /// What the learner is doing: the status query's answer and `RUN_DIR/status.json`.
@@ -397,6 +437,14 @@ pub struct Status {
     /// Episode indices the actors ran after the checkpoint a resumed run started from, which it
     /// does not have.
     pub lost_after_checkpoint: u64,
+    /// Rollouts replayed (over all actors, matched or not), those that did not match, and the
+    /// mean seconds one replay took.
+    #[serde(default)]
+    pub replayed: u64,
+    #[serde(default)]
+    pub replay_mismatches: u64,
+    #[serde(default)]
+    pub replay_seconds: f64,
     pub wall_seconds: f64,
     pub actors: Vec<ActorStatus>,
 }

@@ -213,6 +213,9 @@ impl From<&Status> for v1::StatusReply {
                     last_seen_seconds: a.last_seen_seconds,
                     late: a.late,
                     stopped: a.stopped,
+                    replayed: a.replayed,
+                    replay_mismatches: a.replay_mismatches,
+                    banned: a.banned,
                 })
                 .collect(),
             last_eval_success: s.last_eval_success,
@@ -228,6 +231,9 @@ impl From<&Status> for v1::StatusReply {
             skipped_updates: s.skipped_updates,
             idle_seconds: s.idle_seconds,
             lost_after_checkpoint: s.lost_after_checkpoint,
+            replayed: s.replayed,
+            replay_mismatches: s.replay_mismatches,
+            replay_seconds: s.replay_seconds,
             episode_budget: s.episode_budget,
             wall_seconds: s.wall_seconds,
             max_lag: s.max_lag,
@@ -253,6 +259,9 @@ impl TryFrom<v1::StatusReply> for Status {
                     lag: a.lag,
                     last_seen_seconds: a.last_seen_seconds,
                     stopped: a.stopped,
+                    replayed: a.replayed,
+                    replay_mismatches: a.replay_mismatches,
+                    banned: a.banned,
                 })
             })
             .collect::<Result<Vec<_>, WireError>>()?;
@@ -281,6 +290,9 @@ impl TryFrom<v1::StatusReply> for Status {
             skipped_updates: s.skipped_updates,
             idle_seconds: s.idle_seconds,
             lost_after_checkpoint: s.lost_after_checkpoint,
+            replayed: s.replayed,
+            replay_mismatches: s.replay_mismatches,
+            replay_seconds: s.replay_seconds,
             wall_seconds: s.wall_seconds,
             actors,
         })

@@ -26,6 +26,9 @@ fn quick(budget: u64) -> Vec<String> {
         "eval.episodes=5".into(),
         "service.weights_every=25".into(),
         "service.max_ahead_steps=200".into(),
+        // Every rollout is replayed at the learner: an honest actor's must match, bit for bit.
+        "trust.verify_fraction_loopback=1.0".into(),
+        "trust.verify_tolerance=0.0".into(),
     ]
     .to_vec()
 }
@@ -54,6 +57,8 @@ fn check_run(run_dir: &Path, budget: u64, summaries: &[Value]) -> Value {
     assert_eq!(u(&status, "agent_buffer"), budget * T, "{status}");
     assert_eq!(u(&status, "updates"), budget * T, "one update per kept step: {status}");
     assert_eq!(u(&status, "rejected"), 0, "{status}");
+    assert_eq!(u(&status, "replay_mismatches"), 0, "{status}");
+    assert!(u(&status, "replayed") >= budget, "every rollout is replayed: {status}");
     let actors = status["actors"].as_array().expect("actors");
     let kept_sum: u64 = actors.iter().map(|a| u(a, "kept")).sum();
     assert_eq!(kept_sum, budget, "{status}");

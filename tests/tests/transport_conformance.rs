@@ -18,7 +18,8 @@ use awet_actor::grpc::{register, spawn_weights, GrpcTransport};
 use awet_actor::shm::ShmTransport;
 use awet_actor::transport::{Flow, Transport};
 use awet_common::mlp::MlpPolicy;
-use awet_common::protocol::{Assignment, Discarded, Rollout, SessionKey, Status, TransportKind};
+use awet_common::protocol::{Assignment, Discarded, Rollout, RolloutId, SessionKey, Status, TransportKind};
+use awet_common::rollout::{Episode, RolloutScratch};
 use awet_common::shutdown::Shutdown;
 use awet_common::tasks::{AnyEnv, Env, TaskName};
 use awet_learner::agent::Agent;
@@ -171,6 +172,127 @@ fn rollout(dims: (usize, usize), actor: u32, episode: u64) -> Rollout {
     }
 }
 
+/// Episodes `range` of `actor` under `assigned`, rolled out with `policy` as an actor rolls
+/// them out (the episode's own seeds), each claiming policy version 0.
+fn episodes(assigned: &Assignment, actor: u32, policy: &MlpPolicy, range: std::ops::Range<u64>) -> Vec<Rollout> {
+    let mut env = AnyEnv::new(assigned.task).expect("the task");
+    let spec = assigned.rollout_spec();
+    range
+        .map(|episode| {
+            let seeds = assigned.episode_seeds(actor, episode);
+            let mut ep = Episode::default();
+            seeds.roll_out(&mut env, &mut policy.clone(), &spec, &mut RolloutScratch::default(), &mut ep).expect("roll out");
+            assert!(ep.kept, "no ET check here: every episode is kept");
+            Rollout::from_episode(RolloutId { actor, episode, episode_seed: seeds.reset, policy_version: 0, discarded_since_last: 0 }, &ep)
+        })
+        .collect()
+}
+
+/// The ways a registered actor (holding its session key) can lie about an episode without
+/// breaking any check but the replay, each applied to one of its real episodes `range` in turn:
+/// a reward changed (and the return with it, so it is still their sum), an observation changed,
+/// a reset seed that is not the episode's; then three episodes past `range` rolled out with
+/// another policy than the version they claim. Each comes with the field its replay finds first.
+fn tampered(assigned: &Assignment, actor: u32, policy: &MlpPolicy, range: std::ops::Range<u64>) -> Vec<(&'static str, &'static str, Rollout)> {
+    let mut out = Vec::new();
+    for (k, mut r) in episodes(assigned, actor, policy, range.clone()).into_iter().enumerate() {
+        match k % 3 {
+            0 => {
+                r.rew[3] -= 0.01;
+                r.episode_return -= 0.01;
+                out.push(("an altered reward", "rewards at step 3", r));
+            }
+            1 => {
+                r.obs[5] += 0.01;
+                out.push(("an altered observation", "observations at step 1, dimension 2", r));
+            }
+            _ => {
+                r.episode_seed ^= 1;
+                out.push(("a reset seed not the episode's", "episode_seed", r));
+            }
+        }
+    }
+    let mut other = policy.clone();
+    for v in &mut other.layers[0].weight {
+        *v += 0.05;
+    }
+    let forged = episodes(assigned, actor, &other, range.end..range.end + 3);
+    out.extend(forged.into_iter().map(|r| ("another policy than the version it claims", "actions at step 0", r)));
+    out
+}
+
+/// With every rollout replayed (`trust.verify_fraction_loopback = 1`), an actor's honest
+/// episodes match their replays and are stored; each tampered one is caught (the field and
+/// step named at gRPC), counted against the actor and stores nothing: 100% detection.
+fn replays_take_honest_rollouts_and_catch_tampered_ones(kind: TransportKind) {
+    let mut l = Learner::start_with(&["trust.verify_fraction_loopback=1.0", "trust.verify_strikes=1000"]);
+    let actor = 9;
+    let assigned = l.register(kind, actor);
+    let mut t = l.transport_for(kind, actor, &assigned);
+    // Sent alternately: episodes 0-8 as rolled out, 9-20 tampered (three of each kind).
+    let honest = episodes(&assigned, actor, &l.policy, 0..9);
+    let forged = tampered(&assigned, actor, &l.policy, 9..18);
+    let mut kinds = std::collections::BTreeMap::new();
+    for (k, (what, field, f)) in forged.iter().enumerate() {
+        if let Some(r) = honest.get(k) {
+            assert_eq!(t.ship(r), Ok(Flow::Continue), "an honest episode");
+        }
+        *kinds.entry(*what).or_insert(0) += 1;
+        let result = t.ship(f);
+        match kind {
+            TransportKind::Grpc => assert!(result.as_ref().is_err_and(|e| e.contains("replay") && e.contains(field)), "{what}: {result:?}"),
+            TransportKind::Shm => assert_eq!(result, Ok(Flow::Continue), "{what}"),
+        }
+    }
+    eprintln!("tampered rollouts sent: {kinds:?}");
+    let (n, m) = (honest.len() as u64, forged.len() as u64);
+    let s = l.wait_for("every rollout replayed", |s| s.replayed == n + m);
+    assert_eq!((s.replay_mismatches, s.rejected), (m, m), "every tampered rollout caught: {s:?}");
+    let a = actor_status(&s, actor);
+    assert_eq!((a.replayed, a.replay_mismatches, a.rejected, a.kept, a.banned), (n, m, m, n, false));
+    assert!(s.replay_seconds > 0.0);
+    let owner = l.owner();
+    let stored: Vec<u64> = owner.ingested().map(|i| i.episode).collect();
+    assert_eq!((stored, owner.agent_buffer().len()), ((0..n).collect(), n as usize * T), "only the honest episodes are in D_A");
+    l.serve(owner);
+    l.end();
+}
+
+/// Past `trust.verify_strikes` mismatches an actor is cut off: its session is revoked (its
+/// next rollout, honest or not, is refused), and its id cannot be registered again, with its
+/// old key or without one.
+fn an_actor_whose_replays_differ_is_cut_off(kind: TransportKind) {
+    let l = Learner::start_with(&["trust.verify_fraction_loopback=1.0", "trust.verify_strikes=2"]);
+    let actor = 10;
+    let assigned = l.register(kind, actor);
+    let mut t = l.transport_for(kind, actor, &assigned);
+    let honest = episodes(&assigned, actor, &l.policy, 0..3);
+    let forged = tampered(&assigned, actor, &l.policy, 3..5);
+    assert_eq!(t.ship(&honest[0]), Ok(Flow::Continue));
+    for (_, _, f) in &forged[..2] {
+        let _ = t.ship(f);
+    }
+    let s = l.wait_for("cut off", |s| actor_status(s, actor).banned);
+    assert_eq!((s.episodes_kept, s.replay_mismatches), (1, 2));
+    let result = t.ship(&honest[1]);
+    match kind {
+        TransportKind::Grpc => assert!(result.as_ref().is_err_and(|e| e.contains("cut off")), "{result:?}"),
+        TransportKind::Shm => assert_eq!(result, Ok(Flow::Continue)),
+    }
+    // A gRPC actor's stream ended with the refusal, and registering again is refused: its
+    // rollout never arrived. Sent with the old key on a stream of its own, it is refused too.
+    if kind == TransportKind::Grpc {
+        let m = awet_common::protocol::ActorMessage::Rollout(honest[2].clone());
+        assert_eq!(l.raw_submit(awet_proto::v1::ActorMessage::sealed(&m, assigned.session)), Err(tonic::Code::PermissionDenied));
+    }
+    let s = l.wait_for("the next rollout refused", |s| s.rejected == 3);
+    assert_eq!(s.episodes_kept, 1, "nothing more stored");
+    for previous in [None, Some(assigned.session)] {
+        assert_eq!(l.raw_register(kind, actor, previous).map(|_| ()), Err(tonic::Code::PermissionDenied), "registration with {previous:?}");
+    }
+    l.end();
+}
+
 fn actor_status(s: &Status, id: u32) -> awet_common::protocol::ActorStatus {
     s.actors.iter().find(|a| a.id == id).cloned().unwrap_or_else(|| panic!("actor {id} in {s:?}"))
 }
@@ -198,6 +320,8 @@ conformance!(
     a_lapsed_session_frees_its_id,
     weights_arrive_as_published,
     after_the_end_a_rollout_is_refused_as_late,
+    replays_take_honest_rollouts_and_catch_tampered_ones,
+    an_actor_whose_replays_differ_is_cut_off,
 );
 
 fn rollouts_arrive_intact_with_their_identity(kind: TransportKind) {

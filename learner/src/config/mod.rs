@@ -77,7 +77,7 @@ pub struct Config {
 
 /// What the service accepts from actors beyond the run's shape (`actors.local = 0`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct TrustConfig {
     /// Observations must lie within D_E's range per dimension widened by this many times that
     /// range (at least 1 in the observation's units) on each side.
@@ -87,17 +87,37 @@ pub struct TrustConfig {
     pub episode_window: u64,
     /// Seconds after an actor's last message when its session lapses and another caller may
     /// register its id (before that, only a caller holding the session key may).
-    #[serde(default = "default_session_timeout_s")]
     pub session_timeout_s: f64,
-}
-
-fn default_session_timeout_s() -> f64 {
-    30.0
+    /// The share of an actor's rollouts the learner replays (re-simulates from the episode's
+    /// seeds and the policy version it claims) before storing them, for actors that connect
+    /// from another host; a rollout whose replay differs is rejected.
+    pub verify_fraction: f64,
+    /// The same share for actors on this host (loopback gRPC, shared memory).
+    pub verify_fraction_loopback: f64,
+    /// A replayed value matches when it is within this much of the rollout's, relative to
+    /// max(1, |value|) (the float32 the rollout carries; 0: bit for bit).
+    pub verify_tolerance: f64,
+    /// Mismatches after which an actor's session is revoked and its id refused for the run.
+    pub verify_strikes: u64,
+    /// At most this many policy versions are kept for replay. The learner keeps those a live
+    /// actor may still claim (from the oldest version of any live actor's last stored rollout);
+    /// past this cap the oldest go, and a rollout to replay with a version no longer kept is
+    /// refused (not counted as a mismatch).
+    pub verify_history: usize,
 }
 
 impl Default for TrustConfig {
     fn default() -> Self {
-        TrustConfig { obs_margin: 100.0, episode_window: 256, session_timeout_s: default_session_timeout_s() }
+        TrustConfig {
+            obs_margin: 100.0,
+            episode_window: 256,
+            session_timeout_s: 30.0,
+            verify_fraction: 0.05,
+            verify_fraction_loopback: 0.0,
+            verify_tolerance: 1e-5,
+            verify_strikes: 3,
+            verify_history: 256,
+        }
     }
 }
 
@@ -433,6 +453,12 @@ impl Config {
         check(self.trust.obs_margin.is_finite() && self.trust.obs_margin >= 0.0, "trust.obs_margin", "finite and >= 0", self.trust.obs_margin)?;
         check(self.trust.episode_window > 0, "trust.episode_window", "positive", self.trust.episode_window)?;
         check(self.trust.session_timeout_s.is_finite() && self.trust.session_timeout_s >= 0.0, "trust.session_timeout_s", "finite and >= 0", self.trust.session_timeout_s)?;
+        let share = |v: f64| (0.0..=1.0).contains(&v);
+        check(share(self.trust.verify_fraction), "trust.verify_fraction", "in [0, 1]", self.trust.verify_fraction)?;
+        check(share(self.trust.verify_fraction_loopback), "trust.verify_fraction_loopback", "in [0, 1]", self.trust.verify_fraction_loopback)?;
+        check(self.trust.verify_tolerance.is_finite() && self.trust.verify_tolerance >= 0.0, "trust.verify_tolerance", "finite and >= 0", self.trust.verify_tolerance)?;
+        check(self.trust.verify_strikes > 0, "trust.verify_strikes", "positive", self.trust.verify_strikes)?;
+        check(self.trust.verify_history > 0, "trust.verify_history", "positive", self.trust.verify_history)?;
         check(on.episode_steps >= 2 && on.episode_steps % 2 == 0, "online.episode_steps", "an even number >= 2", on.episode_steps)?;
         check(on.buffer_size > 0, "online.buffer_size", "positive", on.buffer_size)?;
         check(on.batch_size > 0 && on.batch_size <= on.buffer_size, "online.batch_size", "between 1 and online.buffer_size", on.batch_size)?;

@@ -9,6 +9,7 @@ use tokio::sync::watch;
 use tracing::error;
 
 use super::owner::Owner;
+use super::replay::Replay;
 
 /// Sends policy versions to both transports.
 #[derive(Debug)]
@@ -18,14 +19,16 @@ pub(super) struct Broadcast {
     /// Updates since it.
     pub(super) since: usize,
     weights: watch::Sender<Arc<Weights>>,
+    /// Keeps the versions sent, for replays.
+    pub(super) replay: Arc<Replay>,
 }
 
 impl Broadcast {
     /// A broadcast with nothing sent yet, and the receiving end the transports subscribe from.
-    pub(super) fn new() -> (Broadcast, watch::Receiver<Arc<Weights>>) {
+    pub(super) fn new(replay: Arc<Replay>) -> (Broadcast, watch::Receiver<Arc<Weights>>) {
         let none = Weights { version: 0, updates: 0, done: false, policy: MlpPolicy::from_dense(Vec::new()) };
         let (weights, rx) = watch::channel(Arc::new(none));
-        (Broadcast { version: 0, since: 0, weights }, rx)
+        (Broadcast { version: 0, since: 0, weights, replay }, rx)
     }
 
     /// Sends `policy` as `version`, unless a weight is not finite: such a policy is never
@@ -34,7 +37,9 @@ impl Broadcast {
     pub(super) fn send(&self, policy: &MlpPolicy, version: u64, updates: u64, done: bool) -> bool {
         let finite = policy.layers.iter().all(|l| l.weight.iter().chain(&l.bias).all(|v| v.is_finite()));
         if finite {
-            self.weights.send_replace(Arc::new(Weights { version, updates, done, policy: policy.clone() }));
+            let w = Arc::new(Weights { version, updates, done, policy: policy.clone() });
+            self.replay.record(&w);
+            self.weights.send_replace(w);
         } else if done {
             let last = self.weights.borrow().policy.clone();
             self.weights.send_replace(Arc::new(Weights { version, updates, done, policy: last }));

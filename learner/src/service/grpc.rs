@@ -20,6 +20,7 @@ use crate::error::TrainError;
 
 use super::inbox::Inbox;
 use super::ingest::IngestError;
+use super::replay::Origin;
 use super::state::Refusal;
 
 impl From<IngestError> for Status {
@@ -27,7 +28,8 @@ impl From<IngestError> for Status {
         match e {
             IngestError::UnknownActor(_) => Status::failed_precondition(e.to_string()),
             IngestError::Malformed { .. } | IngestError::Undecodable(_) | IngestError::FutureVersion { .. } => Status::invalid_argument(e.to_string()),
-            IngestError::Session { .. } => Status::permission_denied(e.to_string()),
+            IngestError::Session { .. } | IngestError::Banned { .. } => Status::permission_denied(e.to_string()),
+            IngestError::Replay { .. } => Status::invalid_argument(e.to_string()),
             IngestError::Done => Status::cancelled(e.to_string()),
         }
     }
@@ -41,6 +43,7 @@ impl From<Refusal> for Status {
             Refusal::Offline(_) => Status::unavailable(r.to_string()),
             Refusal::Finished => Status::cancelled(r.to_string()),
             Refusal::Taken { .. } => Status::already_exists(r.to_string()),
+            Refusal::Banned(_) => Status::permission_denied(r.to_string()),
         }
     }
 }
@@ -90,6 +93,7 @@ impl Learner for LearnerService {
     type SubmitRolloutsStream = BoxStream<pb::SubmitAck>;
 
     async fn submit_rollouts(&self, request: Request<Streaming<pb::ActorMessage>>) -> Result<Response<Self::SubmitRolloutsStream>, Status> {
+        let origin = Origin::of(request.remote_addr());
         let mut inbound = request.into_inner();
         let (tx, rx) = mpsc::channel(4);
         let inbox = self.inbox.clone();
@@ -118,7 +122,7 @@ impl Learner for LearnerService {
                         // A client that goes away while its rollout waits (backpressure)
                         // takes it out of the queue: nothing is held for a caller who left.
                         tokio::select! {
-                            r = inbox.submit(m, key) => (episode, r),
+                            r = inbox.submit(m, key, origin) => (episode, r),
                             () = tx.closed() => break,
                         }
                     }

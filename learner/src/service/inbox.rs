@@ -16,6 +16,7 @@ use tokio::runtime::Handle;
 use tokio::sync::{mpsc, oneshot, watch};
 
 use super::ingest::IngestError;
+use super::replay::{Origin, Replay, Verdict};
 use super::state::Refusal;
 
 /// Rollouts queued for the owner beyond the one it holds; senders past these wait in order.
@@ -23,8 +24,15 @@ pub(super) const QUEUED_ROLLOUTS: usize = 1;
 
 pub(super) type Reply<T> = oneshot::Sender<T>;
 
-/// A checked rollout, the session key it came with, and where its answer goes.
-pub(super) type Envelope = (Rollout, SessionKey, Reply<Result<(), IngestError>>);
+/// A checked rollout, the session key it came with, what its replay found (when it was
+/// replayed), and where its answer goes.
+#[derive(Debug)]
+pub(super) struct Envelope {
+    pub(super) rollout: Rollout,
+    pub(super) key: SessionKey,
+    pub(super) replay: Option<Verdict>,
+    pub(super) reply: Reply<Result<(), IngestError>>,
+}
 
 /// Where the owner's answer to a message comes.
 pub(super) type Answer = oneshot::Receiver<Result<(), IngestError>>;
@@ -57,7 +65,7 @@ pub(super) enum Offered {
     /// In the owner's queue; its answer comes here.
     Delivered(Answer),
     /// The queue stayed full: offer it again.
-    Waiting(Parcel),
+    Waiting(Box<Parcel>),
 }
 
 /// What the owner answers besides rollouts.
@@ -90,6 +98,8 @@ pub(super) struct Queues {
     pub(super) rollouts: mpsc::Receiver<Envelope>,
     pub(super) control: mpsc::UnboundedReceiver<Control>,
     pub(super) snapshot: watch::Sender<Arc<Snapshot>>,
+    /// The edges' replay check, which the owner tells which versions may still be claimed.
+    pub(super) replay: Arc<Replay>,
 }
 
 /// The sending ends, for the transports' edges.
@@ -102,15 +112,17 @@ pub struct Inbox {
     weights: watch::Receiver<Arc<Weights>>,
     /// The shared-memory thread's requests, when shm is on.
     shm: Option<std::sync::mpsc::Sender<ShmOpen>>,
+    replay: Arc<Replay>,
 }
 
 /// An inbox and its queues (room for `queued` rollouts); `first` is the snapshot to show
 /// before the owner publishes one.
-pub(super) fn inbox(shape: Shape, queued: usize, first: Snapshot, weights: watch::Receiver<Arc<Weights>>, shm: Option<std::sync::mpsc::Sender<ShmOpen>>) -> (Inbox, Queues) {
+pub(super) fn inbox(shape: Shape, queued: usize, first: Snapshot, weights: watch::Receiver<Arc<Weights>>, shm: Option<std::sync::mpsc::Sender<ShmOpen>>, replay: Arc<Replay>) -> (Inbox, Queues) {
     let (rollouts_tx, rollouts) = mpsc::channel(queued);
     let (control_tx, control) = mpsc::unbounded_channel();
     let (snapshot, snapshot_rx) = watch::channel(Arc::new(first));
-    (Inbox { shape, rollouts: rollouts_tx, control: control_tx, snapshot: snapshot_rx, weights, shm }, Queues { rollouts, control, snapshot })
+    let queues = Queues { rollouts, control, snapshot, replay: Arc::clone(&replay) };
+    (Inbox { shape, rollouts: rollouts_tx, control: control_tx, snapshot: snapshot_rx, weights, shm, replay }, queues)
 }
 
 impl Inbox {
@@ -139,11 +151,19 @@ impl Inbox {
         }
     }
 
-    /// Delivers a message of session `key` and waits for the owner's answer. A rollout is
-    /// checked against the run's shape first, and waits its turn in the queue while the learner
-    /// holds the actors back.
-    pub async fn submit(&self, m: ActorMessage, key: SessionKey) -> Result<(), IngestError> {
-        let Parcel { item, answer, .. } = self.parcel(m, key)?;
+    /// Delivers a message of session `key` from `origin` and waits for the owner's answer. A
+    /// rollout is checked against the run's shape first (and replayed, when it is drawn for
+    /// that, on a blocking thread), and waits its turn in the queue while the learner holds the
+    /// actors back.
+    pub async fn submit(&self, m: ActorMessage, key: SessionKey, origin: Origin) -> Result<(), IngestError> {
+        let replay = matches!(m, ActorMessage::Rollout(_)) && self.replay_chosen(origin);
+        let parcel = if replay {
+            let me = self.clone();
+            tokio::task::spawn_blocking(move || me.parcel(m, key, true)).await.map_err(|_| IngestError::Done)?
+        } else {
+            self.parcel(m, key, false)
+        };
+        let Parcel { item, answer, .. } = parcel?;
         match item {
             Item::Rollout(e) => self.rollouts.send(e).await.map_err(|_| IngestError::Done)?,
             Item::Control(c) => self.control.send(c).map_err(|_| IngestError::Done)?,
@@ -151,13 +171,15 @@ impl Inbox {
         answer.await.unwrap_or(Err(IngestError::Done))
     }
 
-    /// A message checked (a rollout against the run's shape) and made ready for the owner.
-    pub(super) fn parcel(&self, m: ActorMessage, key: SessionKey) -> Result<Parcel, IngestError> {
+    /// A message checked (a rollout against the run's shape, then replayed if `replay`) and
+    /// made ready for the owner. A replay blocks for as long as the episode takes to simulate.
+    pub(super) fn parcel(&self, m: ActorMessage, key: SessionKey, replay: bool) -> Result<Parcel, IngestError> {
         let (tx, answer) = oneshot::channel();
         let item = match m {
             ActorMessage::Rollout(r) => {
                 self.check(&r)?;
-                Item::Rollout((r, key, tx))
+                let replay = replay.then(|| self.replay.verify(&r));
+                Item::Rollout(Envelope { rollout: r, key, replay, reply: tx })
             }
             ActorMessage::Discarded(d) => Item::Control(Control::Discarded(d, key, tx)),
         };
@@ -196,8 +218,13 @@ impl Inbox {
                 Ok(Offered::Delivered(p.answer))
             }
             Ok(Err(_)) => Err(IngestError::Done),
-            Err(_) => Ok(Offered::Waiting(p)),
+            Err(_) => Ok(Offered::Waiting(Box::new(p))),
         }
+    }
+
+    /// Whether to replay the next rollout from `origin` (see [`Replay::chosen`]).
+    pub(super) fn replay_chosen(&self, origin: Origin) -> bool {
+        self.replay.chosen(origin)
     }
 
     fn check(&self, r: &Rollout) -> Result<(), IngestError> {

@@ -10,6 +10,7 @@ use awet_common::protocol::{Discarded, Rollout, SessionKey, WireError};
 use crate::buffer::Rows;
 use crate::config::TimeLimit;
 
+use super::replay::{Mismatch, Verdict};
 use super::state::{IngestLine, State};
 
 /// Why a rollout or discard report was not taken.
@@ -25,6 +26,10 @@ pub enum IngestError {
     FutureVersion { actor: u32, episode: u64, claimed: u64, current: u64 },
     #[error("a message for actor {actor} does not carry that actor's session key (register first, or the session lapsed and another caller holds the id)")]
     Session { actor: u32 },
+    #[error("actor {actor} was cut off after trust.verify_strikes rollouts whose replay differed from what it sent")]
+    Banned { actor: u32 },
+    #[error("rollout of actor {actor} episode {episode} is not what its replay gives: {mismatch}")]
+    Replay { actor: u32, episode: u64, mismatch: Mismatch },
     #[error("the run is finished")]
     Done,
 }
@@ -131,8 +136,40 @@ impl State {
                 self.rejected += 1;
                 Err(IngestError::Session { actor })
             }
+            Some(rec) if rec.banned => {
+                self.rejected += 1;
+                Err(IngestError::Banned { actor })
+            }
             _ => Ok(()),
         }
+    }
+
+    /// Counts the replay of a rollout of `actor` (authenticated): a match lets it on; a
+    /// mismatch rejects it and counts against the actor, and its `trust.verify_strikes`-th cuts
+    /// the actor off (its session is revoked and its id refused for the rest of the run).
+    pub(super) fn replayed(&mut self, actor: u32, episode: u64, verdict: Verdict) -> Result<(), IngestError> {
+        let strikes = self.cfg.trust.verify_strikes;
+        let Some(rec) = self.actors.get_mut(&actor) else {
+            return Err(IngestError::UnknownActor(actor));
+        };
+        self.replayed += 1;
+        self.replay_seconds += verdict.seconds;
+        let Err(mismatch) = verdict.result else {
+            rec.replayed += 1;
+            return Ok(());
+        };
+        rec.rejected += 1;
+        self.rejected += 1;
+        if mismatch.is_strike() {
+            rec.replay_mismatches += 1;
+            self.replay_mismatches += 1;
+            tracing::warn!("actor {actor} episode {episode}: {mismatch} (mismatch {} of trust.verify_strikes = {strikes})", rec.replay_mismatches);
+            if rec.replay_mismatches >= strikes && !rec.banned {
+                rec.banned = true;
+                tracing::error!("actor {actor} is cut off: {} of its rollouts were not what their replays give; its session is revoked and its id refused for the rest of the run", rec.replay_mismatches);
+            }
+        }
+        Err(IngestError::Replay { actor, episode, mismatch })
     }
 
     /// Counts a message the edge refused (of `actor`, when it names one).
@@ -241,6 +278,7 @@ impl State {
             rec.lag = lag;
             rec.last_seen = Instant::now();
             rec.received.insert(r.episode);
+            rec.version_floor = rec.version_floor.max(r.policy_version);
             rec.next_episode = rec.next_episode.max(r.episode + 1);
         }
         self.pending.push_back(IngestLine {

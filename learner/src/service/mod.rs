@@ -4,6 +4,7 @@ mod grpc;
 mod inbox;
 mod ingest;
 mod owner;
+mod replay;
 mod resume;
 mod shm;
 mod state;
@@ -39,6 +40,7 @@ pub use grpc::LearnerService;
 pub use inbox::Inbox;
 pub use ingest::IngestError;
 pub use owner::Owner;
+pub use replay::{Mismatch, Origin, Replay, Verdict};
 pub use state::{IngestLine, Refusal, MAX_ACTOR_ID};
 
 /// Runs the learner as a service: offline stage, serve, train until the budget is kept, write
@@ -298,10 +300,11 @@ impl Service {
         let listener = runtime.block_on(tokio::net::TcpListener::bind(addr)).map_err(|e| listen_error(e.to_string()))?;
         let bound = listener.local_addr().map_err(|e| listen_error(e.to_string()))?;
         let st = State::new(cfg, obs_dim, act_dim, start);
-        let (broadcast, weights) = Broadcast::new();
+        let replay = std::sync::Arc::new(Replay::new(&cfg.trust));
+        let (broadcast, weights) = Broadcast::new(std::sync::Arc::clone(&replay));
         let first = Snapshot { status: st.status(), done: false, open: false, at: Instant::now() };
         let (shm_tx, shm_rx) = std::sync::mpsc::channel();
-        let (inbox, queues) = inbox::inbox(st.shape, QUEUED_ROLLOUTS, first, weights, cfg.service.shm.then_some(shm_tx));
+        let (inbox, queues) = inbox::inbox(st.shape, QUEUED_ROLLOUTS, first, weights, cfg.service.shm.then_some(shm_tx), std::sync::Arc::clone(&replay));
         let owner = Owner::new(st, queues, runtime.handle().clone(), shutdown.clone());
         spawn_shm(cfg, &inbox, runtime.handle().clone(), bound, shm_rx)?;
         let server = Server::spawn(&runtime, cfg, &inbox, listener, bound)?;
@@ -322,6 +325,7 @@ impl Service {
             tracing::error!("the offline stage left a policy with a non-finite weight: not broadcast, actors get no weights");
         }
         owner.st.phase = Phase::Online;
+        self.broadcast.replay.open(&assignment);
         owner.st.assignment = Some(assignment);
         // Silence counts from here (actors could not register before).
         owner.st.heard();

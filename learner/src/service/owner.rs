@@ -45,6 +45,7 @@ impl Owner {
 
     /// Publishes the state's snapshot for the edges.
     pub(super) fn publish(&self) {
+        self.queues.replay.keep_from(self.st.version_floor());
         self.queues.snapshot.send_replace(Arc::new(Snapshot { status: self.st.status(), done: self.st.done, open: self.st.assignment.is_some(), at: Instant::now() }));
     }
 
@@ -88,20 +89,20 @@ impl Owner {
             answered = true;
         }
         loop {
-            if let Some((_, _, reply)) = &self.held
-                && reply.is_closed()
+            if let Some(e) = &self.held
+                && e.reply.is_closed()
             {
                 // Its sender went away while it waited: dropped, not stored.
                 self.held = None;
                 self.st.abandoned += 1;
                 answered = true;
             }
-            if let Some((r, _, _)) = &self.held {
-                match self.st.admit(r) {
+            if let Some(e) = &self.held {
+                match self.st.admit(&e.rollout) {
                     Admission::Held => break,
                     outcome => {
-                        let (_, _, reply) = self.held.take().expect("held");
-                        self.answer(reply, outcome);
+                        let e = self.held.take().expect("held");
+                        self.answer(e.reply, outcome);
                         answered = true;
                     }
                 }
@@ -133,7 +134,7 @@ impl Owner {
     }
 
     /// A rollout taken from the queue: answered now, or held.
-    fn take(&mut self, (r, key, reply): Envelope) {
+    fn take(&mut self, Envelope { rollout: r, key, replay, reply }: Envelope) {
         self.st.heard();
         if reply.is_closed() {
             // Its sender went away while it was queued: dropped, not stored.
@@ -153,10 +154,18 @@ impl Owner {
             let _ = reply.send(Err(IngestError::Malformed { actor, episode, source }));
             return;
         }
+        // A resend of a stored episode was checked when it was stored (its version may be gone).
+        if let Some(verdict) = replay.filter(|_| !self.st.stored(&r))
+            && let Err(e) = self.st.replayed(r.actor, r.episode, verdict)
+        {
+            self.publish();
+            let _ = reply.send(Err(e));
+            return;
+        }
         self.st.first_after_resume(&r);
         self.st.arrived(&r);
         match self.st.admit(&r) {
-            Admission::Held => self.held = Some((r, key, reply)),
+            Admission::Held => self.held = Some(Envelope { rollout: r, key, replay: None, reply }),
             outcome => self.answer(reply, outcome),
         }
     }
@@ -268,7 +277,8 @@ mod tests {
         // Room in the queue for all four, so each arrival is seen queued before the next is
         // sent; senders waiting on a full queue are served in the same FIFO order (tokio's
         // bounded channel guarantees it).
-        let (edge, queues) = inbox(st.shape, 8, Snapshot { status: st.status(), done: false, open: false, at: Instant::now() }, weights_rx, None);
+        let replay = Arc::new(super::super::Replay::new(&cfg.trust));
+        let (edge, queues) = inbox(st.shape, 8, Snapshot { status: st.status(), done: false, open: false, at: Instant::now() }, weights_rx, None, replay);
         let mut owner = Owner::new(st, queues, rt.handle().clone(), Shutdown::new());
         let mut keys = Vec::new();
         for actor in [0, 1] {
@@ -282,7 +292,7 @@ mod tests {
         let send = |actor: u32, episode: u64| {
             let (e, key) = (edge.clone(), keys[actor as usize]);
             let rt = rt.handle().clone();
-            std::thread::spawn(move || rt.block_on(e.submit(ActorMessage::Rollout(rollout(actor, episode)), key)))
+            std::thread::spawn(move || rt.block_on(e.submit(ActorMessage::Rollout(rollout(actor, episode)), key, super::super::Origin::Local)))
         };
         let first = send(0, 0);
         while !first.is_finished() {

@@ -52,6 +52,13 @@ struct SavedActor {
     /// and no one else can take its id meanwhile.
     #[serde(default)]
     session: (u64, u64),
+    /// Its replays: matched, differed, and whether it was cut off (it stays cut off).
+    #[serde(default)]
+    replayed: u64,
+    #[serde(default)]
+    replay_mismatches: u64,
+    #[serde(default)]
+    banned: bool,
 }
 
 /// What the trainer loop holds between updates besides the agent and the owner's state.
@@ -82,6 +89,9 @@ struct Saved {
     max_lag: u64,
     last_eval: Option<(f64, u64)>,
     lost_after_checkpoint: u64,
+    /// Replays over all actors: count, mismatches, total seconds.
+    #[serde(default)]
+    replays: (u64, u64, f64),
     actors: BTreeMap<u32, SavedActor>,
     pending: VecDeque<IngestLine>,
     looping: LoopState,
@@ -121,7 +131,7 @@ pub(super) fn snapshot(cfg: &Config, out: &mut RunDir, st: &State, agent: &Agent
         .map(|(&id, r)| {
             let mut received: Vec<u64> = r.received.iter().copied().collect();
             received.sort_unstable();
-            (id, SavedActor { transport: r.transport, kept: r.kept, discarded: r.discarded, rejected: r.rejected, late: r.late, lag: r.lag, received, next_episode: r.next_episode, discards_through: r.discards_through, session: r.session.halves() })
+            (id, SavedActor { transport: r.transport, kept: r.kept, discarded: r.discarded, rejected: r.rejected, late: r.late, lag: r.lag, received, next_episode: r.next_episode, discards_through: r.discards_through, session: r.session.halves(), replayed: r.replayed, replay_mismatches: r.replay_mismatches, banned: r.banned })
         })
         .collect();
     let saved = Saved {
@@ -137,6 +147,7 @@ pub(super) fn snapshot(cfg: &Config, out: &mut RunDir, st: &State, agent: &Agent
         max_lag: st.max_lag,
         last_eval: st.last_eval,
         lost_after_checkpoint: st.lost_after_checkpoint,
+        replays: (st.replayed, st.replay_mismatches, st.replay_seconds),
         actors,
         pending: st.pending.clone(),
         looping,
@@ -169,6 +180,11 @@ pub(super) fn restore(cfg: &Config, run_dir: &std::path::Path, path: &std::path:
                 discards_through: a.discards_through,
                 resumed: true,
                 session: awet_common::protocol::SessionKey::from_halves(a.session.0, a.session.1),
+                replayed: a.replayed,
+                replay_mismatches: a.replay_mismatches,
+                banned: a.banned,
+                // Its next rollout may use any version the crashed learner published.
+                version_floor: 0,
             };
             (id, rec)
         })
@@ -177,6 +193,7 @@ pub(super) fn restore(cfg: &Config, run_dir: &std::path::Path, path: &std::path:
     (st.rejected, st.abandoned, st.withheld, st.skipped_updates, st.max_lag) = (s.rejected, s.abandoned, s.withheld, s.skipped_updates, s.max_lag);
     st.last_eval = s.last_eval;
     st.lost_after_checkpoint = s.lost_after_checkpoint;
+    (st.replayed, st.replay_mismatches, st.replay_seconds) = s.replays;
     st.pending = s.pending;
     st.updates = agent.updates();
     st.expert_len = offline.expert.as_ref().map_or(0, ExpertBuffer::len);

@@ -17,6 +17,7 @@ use tracing::warn;
 
 use super::inbox::{Answer, Inbox, Offered, Parcel, ShmOpen};
 use super::ingest::IngestError;
+use super::replay::Origin;
 
 /// Serves until the process ends. `ready` hears whether the services could be made; `opens`
 /// brings the registrations of shared-memory actors, each answered once that actor's own
@@ -98,7 +99,10 @@ pub fn serve(
                     busy = true;
                     let h = *sample.user_header();
                     let m = message(*actor, &h, sample.payload());
-                    match m.map_err(|(actor, episode, e)| inbox.reject(Some((actor, episode)), e)).and_then(|m| inbox.parcel(m, h.session())) {
+                    match m.map_err(|(actor, episode, e)| inbox.reject(Some((actor, episode)), e)).and_then(|m| {
+                        let replay = matches!(m, ActorMessage::Rollout(_)) && inbox.replay_chosen(Origin::Local);
+                        inbox.parcel(m, h.session(), replay)
+                    }) {
                         Ok(p) => *slot = Some(p),
                         Err(e) => refused(&e),
                     }
@@ -123,7 +127,7 @@ pub fn serve(
                     busy = true;
                     turn = i;
                 }
-                Ok(Offered::Waiting(p)) => pending[i] = Some(p),
+                Ok(Offered::Waiting(p)) => pending[i] = Some(*p),
                 Err(e) => refused(&e),
             }
         }

@@ -39,6 +39,14 @@ pub(super) struct ActorRecord {
     pub(super) resumed: bool,
     /// The secret of its current session, which its messages must carry.
     pub(super) session: SessionKey,
+    /// Its rollouts replayed and found as sent, and those whose replay differed.
+    pub(super) replayed: u64,
+    pub(super) replay_mismatches: u64,
+    /// Cut off after `trust.verify_strikes` mismatches, for the rest of the run.
+    pub(super) banned: bool,
+    /// The oldest policy version it may still claim: the newest at its registration, or its
+    /// last stored rollout's (an actor rolls out with the newest weights it holds).
+    pub(super) version_floor: u64,
 }
 
 /// One ingested episode, waiting for its updates to be logged (the first fields of its
@@ -89,6 +97,8 @@ pub enum Refusal {
     Finished,
     #[error("shared memory: {0}")]
     Shm(String),
+    #[error("actor_id {0} was cut off for rollouts that were not what their replays give; it is refused for the rest of the run")]
+    Banned(u32),
     #[error("actor_id {actor} is held by a live session (heard from {quiet:.1} s ago); a new caller may take it once that session has been silent for trust.session_timeout_s = {timeout} s, or the same actor re-registers with its session key")]
     Taken { actor: u32, quiet: f64, timeout: f64 },
 }
@@ -130,6 +140,10 @@ pub(super) struct State {
     pub(super) withheld: u64,
     /// Updates skipped for a non-finite loss.
     pub(super) skipped_updates: u64,
+    /// Rollouts replayed (matched or not), those that differed, and the seconds all took.
+    pub(super) replayed: u64,
+    pub(super) replay_mismatches: u64,
+    pub(super) replay_seconds: f64,
     pub(super) max_lag: u64,
     pub(super) last_eval: Option<(f64, u64)>,
     pub(super) last: UpdateMetrics,
@@ -168,6 +182,9 @@ impl State {
             abandoned: 0,
             withheld: 0,
             skipped_updates: 0,
+            replayed: 0,
+            replay_mismatches: 0,
+            replay_seconds: 0.0,
             max_lag: 0,
             last_eval: None,
             last: UpdateMetrics::default(),
@@ -211,6 +228,9 @@ impl State {
         let timeout = self.cfg.trust.session_timeout_s;
         let same = |rec: &ActorRecord| r.previous.is_some_and(|k| k == rec.session);
         if let Some(rec) = self.actors.get(&actor_id) {
+            if rec.banned {
+                return Err(Refusal::Banned(actor_id));
+            }
             let quiet = rec.last_seen.elapsed().as_secs_f64();
             if !rec.stopped && quiet < timeout && !same(rec) {
                 return Err(Refusal::Taken { actor: actor_id, quiet, timeout });
@@ -230,6 +250,10 @@ impl State {
             discards_through: None,
             resumed: false,
             session: SessionKey(0),
+            replayed: 0,
+            replay_mismatches: 0,
+            banned: false,
+            version_floor: 0,
         });
         // The same session goes on (a lost reply costs nothing); anyone else starts a new one.
         if !same(rec) {
@@ -239,9 +263,23 @@ impl State {
         rec.transport = transport;
         rec.last_seen = Instant::now();
         rec.stopped = false;
+        rec.version_floor = self.version;
         reply.next_episode = rec.next_episode;
         reply.policy_version = self.version;
         Ok(reply)
+    }
+
+    /// The oldest policy version a live actor (not stopped, not cut off, its session not
+    /// lapsed) may still claim; the newest when there is none.
+    pub(super) fn version_floor(&self) -> u64 {
+        let timeout = self.cfg.trust.session_timeout_s;
+        let live = self.actors.values().filter(|r| !r.stopped && !r.banned && r.last_seen.elapsed().as_secs_f64() < timeout);
+        live.map(|r| r.version_floor).min().unwrap_or(self.version)
+    }
+
+    /// Whether `r`'s episode is already in D_A (a resend).
+    pub(super) fn stored(&self, r: &awet_common::protocol::Rollout) -> bool {
+        self.actors.get(&r.actor).is_some_and(|rec| rec.received.contains(&r.episode))
     }
 
     /// What the learner is doing now.
@@ -274,6 +312,9 @@ impl State {
                     lag: r.lag,
                     last_seen_seconds: now.duration_since(r.last_seen).as_secs_f64(),
                     stopped: r.stopped,
+                    replayed: r.replayed,
+                    replay_mismatches: r.replay_mismatches,
+                    banned: r.banned,
                 })
                 .collect(),
             last_eval_success: self.last_eval.map(|e| e.0),
@@ -288,6 +329,9 @@ impl State {
             withheld_policies: self.withheld,
             skipped_updates: self.skipped_updates,
             lost_after_checkpoint: self.lost_after_checkpoint,
+            replayed: self.replayed,
+            replay_mismatches: self.replay_mismatches,
+            replay_seconds: if self.replayed > 0 { self.replay_seconds / self.replayed as f64 } else { 0.0 },
             idle_seconds: if self.assignment.is_some() && !self.done { now.duration_since(self.last_heard).as_secs_f64() } else { 0.0 },
             episode_budget: self.cfg.online.episodes as u64,
             wall_seconds: self.start.elapsed().as_secs_f64(),
