@@ -158,6 +158,7 @@ impl Inbox {
     pub async fn submit(&self, m: ActorMessage, key: SessionKey, origin: Origin) -> Result<(), IngestError> {
         let replay = matches!(m, ActorMessage::Rollout(_)) && self.replay_chosen(origin);
         let parcel = if replay {
+            let _turn = self.replay.running.acquire().await.map_err(|_| IngestError::Done)?;
             let me = self.clone();
             tokio::task::spawn_blocking(move || me.parcel(m, key, true)).await.map_err(|_| IngestError::Done)?
         } else {
@@ -220,6 +221,11 @@ impl Inbox {
             Ok(Err(_)) => Err(IngestError::Done),
             Err(_) => Ok(Offered::Waiting(Box::new(p))),
         }
+    }
+
+    /// The shared-memory thread published `version` (see [`Replay::start_version`]).
+    pub(super) fn published_shm(&self, version: u64) {
+        self.replay.published_shm(version);
     }
 
     /// Whether to replay the next rollout from `origin` (see [`Replay::chosen`]).

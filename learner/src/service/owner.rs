@@ -185,7 +185,8 @@ impl Owner {
         }
         match c {
             Control::Register(r, reply) => {
-                let result = self.st.register(r);
+                let start = self.queues.replay.start_version(r.transport, self.st.version);
+                let result = self.st.register(r, start);
                 self.publish();
                 let _ = reply.send(result);
             }

@@ -90,6 +90,12 @@ pub struct Replay {
     envs: Mutex<Vec<AnyEnv>>,
     /// Which rollouts are replayed: drawn from the OS's entropy, so an actor cannot tell.
     draw: Mutex<ChaCha8Rng>,
+    /// Replays under way on gRPC's blocking threads, at most one per core: more streams wait
+    /// their turn rather than each taking a thread.
+    pub(super) running: tokio::sync::Semaphore,
+    /// The version the shared-memory thread last published: what a shm actor that registers
+    /// now may start from (the shm thread can be behind the broadcast).
+    shm_published: std::sync::atomic::AtomicU64,
 }
 
 impl Replay {
@@ -103,6 +109,8 @@ impl Replay {
             run: RwLock::new(None),
             envs: Mutex::new(Vec::new()),
             draw: Mutex::new(ChaCha8Rng::from_os_rng()),
+            shm_published: std::sync::atomic::AtomicU64::new(0),
+            running: tokio::sync::Semaphore::new(std::thread::available_parallelism().map_or(2, std::num::NonZeroUsize::get)),
         }
     }
 
@@ -136,6 +144,21 @@ impl Replay {
         h.push_back(Arc::clone(w));
         while h.len() > self.keep {
             h.pop_front();
+        }
+    }
+
+    /// The shared-memory thread published `version`.
+    pub fn published_shm(&self, version: u64) {
+        self.shm_published.store(version, std::sync::atomic::Ordering::Release);
+    }
+
+    /// The oldest version an actor registering now over `transport` may roll out with, when
+    /// the newest recorded is `newest`: gRPC subscribers get the newest, shm subscribers the
+    /// last sample the shm thread published.
+    pub fn start_version(&self, transport: awet_common::protocol::TransportKind, newest: u64) -> u64 {
+        match transport {
+            awet_common::protocol::TransportKind::Grpc => newest,
+            awet_common::protocol::TransportKind::Shm => newest.min(self.shm_published.load(std::sync::atomic::Ordering::Acquire)),
         }
     }
 

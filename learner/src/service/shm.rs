@@ -85,8 +85,9 @@ pub fn serve(
         if weights.has_changed().unwrap_or(false) {
             let w = Arc::clone(&weights.borrow_and_update());
             busy = true;
-            if let Err(e) = publish(&publisher, &w) {
-                warn!("shared-memory weights v{}: {e}", w.version);
+            match publish(&publisher, &w) {
+                Ok(()) => inbox.published_shm(w.version),
+                Err(e) => warn!("shared-memory weights v{}: {e}", w.version),
             }
         }
         // One sample from each actor that has none waiting.

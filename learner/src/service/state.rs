@@ -208,8 +208,9 @@ impl State {
         updates as f64 / self.cfg.online.updates_per_step
     }
 
-    /// Registers (or re-registers) an actor.
-    pub(super) fn register(&mut self, r: Registration) -> Result<Assignment, Refusal> {
+    /// Registers (or re-registers) an actor, whose transport gives it weights from version
+    /// `start` on.
+    pub(super) fn register(&mut self, r: Registration, start: u64) -> Result<Assignment, Refusal> {
         let Registration { actor: actor_id, transport, .. } = r;
         if actor_id >= MAX_ACTOR_ID {
             return Err(Refusal::ActorId(actor_id));
@@ -255,25 +256,29 @@ impl State {
             banned: false,
             version_floor: 0,
         });
-        // The same session goes on (a lost reply costs nothing); anyone else starts a new one.
-        if !same(rec) {
+        // The same session goes on (a lost reply costs nothing, and what it sent before may
+        // still arrive); anyone else starts a new one.
+        if same(rec) {
+            rec.version_floor = rec.version_floor.min(start);
+        } else {
             rec.session = SessionKey::random();
+            rec.version_floor = start;
         }
         reply.session = rec.session;
         rec.transport = transport;
         rec.last_seen = Instant::now();
         rec.stopped = false;
-        rec.version_floor = self.version;
         reply.next_episode = rec.next_episode;
         reply.policy_version = self.version;
         Ok(reply)
     }
 
-    /// The oldest policy version a live actor (not stopped, not cut off, its session not
-    /// lapsed) may still claim; the newest when there is none.
+    /// The oldest policy version an actor that has not said goodbye (and is not cut off) may
+    /// still claim; the newest when there is none. Silence does not count: an actor held back
+    /// by backpressure is silent while its rollout waits. A killed actor holds its floor until
+    /// its id is registered again (`trust.verify_history` caps what that keeps).
     pub(super) fn version_floor(&self) -> u64 {
-        let timeout = self.cfg.trust.session_timeout_s;
-        let live = self.actors.values().filter(|r| !r.stopped && !r.banned && r.last_seen.elapsed().as_secs_f64() < timeout);
+        let live = self.actors.values().filter(|r| !r.stopped && !r.banned);
         live.map(|r| r.version_floor).min().unwrap_or(self.version)
     }
 
