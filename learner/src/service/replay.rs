@@ -202,6 +202,10 @@ impl Replay {
         let (Some(run), Some(weights)) = (run, weights) else {
             return Err(Mismatch::Unavailable { version: r.policy_version, kept: self.keep });
         };
+        let seeds = run.assignment.episode_seeds(r.actor, r.episode);
+        if seeds.reset != r.episode_seed {
+            return Err(Mismatch::Seed { claimed: r.episode_seed, expected: seeds.reset });
+        }
         let mut env = self.envs.lock().unwrap_or_else(PoisonError::into_inner).pop();
         if env.is_none() {
             // The task was made at start-up, so it can be made again.
@@ -212,11 +216,6 @@ impl Replay {
         };
         let mut policy = weights.policy.clone();
         let mut episode = Episode::default();
-        let seeds = run.assignment.episode_seeds(r.actor, r.episode);
-        if seeds.reset != r.episode_seed {
-            self.envs.lock().unwrap_or_else(PoisonError::into_inner).push(env);
-            return Err(Mismatch::Seed { claimed: r.episode_seed, expected: seeds.reset });
-        }
         let rolled = seeds.roll_out(&mut env, &mut policy, &run.spec, &mut RolloutScratch::default(), &mut episode);
         self.envs.lock().unwrap_or_else(PoisonError::into_inner).push(env);
         if rolled.is_err() || !episode.kept {
