@@ -43,6 +43,8 @@ pub(super) struct ActorRows {
     pub(super) expert: Option<(Tensor<2>, Tensor<2>)>,
     pub(super) n_a: usize,
     pub(super) n_e: usize,
+    /// The factor of the critic's terms ([`crate::config::QNorm::factor`]).
+    pub(super) q_scale: f64,
 }
 
 /// The actor loss's share over `x`'s rows, for TD3 and DDPG with or without AWET (eq. 14 or
@@ -57,7 +59,7 @@ pub(super) fn actor_loss_share(actor: &Actor, c1: &Critic, c2: Option<&Critic>, 
     };
     let mu_e = actor.forward(s_e.clone());
     let e = ExpertActions { s: s_e.clone(), a: a_e.clone(), q: mu_e.clone(), bc: mu_e };
-    awet_actor_loss(c1, c2, x.s_a.clone(), mu_a, e, (x.n_a, x.n_e), aw, preset)
+    awet_actor_loss(c1, c2, x.s_a.clone(), mu_a, e, (x.n_a, x.n_e), x.q_scale, aw, preset)
 }
 
 /// `min(Q_φ1(s, a), Q_φ2(s, a))` with the twin `c2`, `Q_φ1(s, a)` without (DDPG).
@@ -81,16 +83,17 @@ pub(super) struct ExpertActions {
 /// AWET's actor loss, eq. 14 (paper preset: the minimum of the critics `c1`, `c2`) or the
 /// reference's (critic 1 only), on some rows of B_A (states `s_a`, the policy's actions `mu_a`)
 /// and of B_E (`e`). Every mean is the sum over the rows given divided by the batch's full size
-/// in `(n_a, n_e)`, so on the whole batches it is the plain mean.
+/// in `(n_a, n_e)`, so on the whole batches it is the plain mean. The paper preset's critic
+/// terms are multiplied by `q_scale` (1 for eq. 14 as written; `awet.q_norm`).
 #[allow(clippy::too_many_arguments)]
-pub(super) fn awet_actor_loss(c1: &Critic, c2: Option<&Critic>, s_a: Tensor<2>, mu_a: Tensor<2>, e: ExpertActions, (n_a, n_e): (usize, usize), aw: &AwetConfig, preset: Preset) -> Tensor<1> {
+pub(super) fn awet_actor_loss(c1: &Critic, c2: Option<&Critic>, s_a: Tensor<2>, mu_a: Tensor<2>, e: ExpertActions, (n_a, n_e): (usize, usize), q_scale: f64, aw: &AwetConfig, preset: Preset) -> Tensor<1> {
     let sq_err = (e.bc - e.a).square();
     let act_dim = sq_err.dims()[1];
     let (rows_a, rows_e) = (n_a as f64, n_e as f64);
     match preset {
         Preset::Paper => {
-            let l_qa = q_min(c1, c2, s_a, mu_a).sum().div_scalar(rows_a);
-            let l_qe = q_min(c1, c2, e.s, e.q).sum().div_scalar(rows_e);
+            let l_qa = q_min(c1, c2, s_a, mu_a).sum().mul_scalar(q_scale / rows_a);
+            let l_qe = q_min(c1, c2, e.s, e.q).sum().mul_scalar(q_scale / rows_e);
             let l_bc = sq_err.sum().div_scalar(rows_e);
             awet::actor_loss_paper(l_qa, l_qe, l_bc, aw.c_l)
         }

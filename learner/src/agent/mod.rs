@@ -286,13 +286,14 @@ impl Agent {
     }
 
     /// Rows `ra` of B_A and `re` of B_E (with AWET) as one share of an actor step.
-    fn actor_rows(&self, agent: &Batch, expert: &Batch, ra: std::ops::Range<usize>, re: std::ops::Range<usize>) -> ActorRows {
+    fn actor_rows(&self, agent: &Batch, expert: &Batch, ra: std::ops::Range<usize>, re: std::ops::Range<usize>, q_scale: f64) -> ActorRows {
         let (dev, act, with_e) = (&self.device, self.act_dim, self.cfg.awet.enabled);
         ActorRows {
             s_a: self.state_rows(&agent.obs, ra, dev),
             expert: with_e.then(|| (self.state_rows(&expert.obs, re.clone(), dev), matrix(&expert.act[re.start * act..re.end * act], re.len(), act, dev))),
             n_a: agent.len,
             n_e: if with_e { expert.len } else { 0 },
+            q_scale,
         }
     }
 
@@ -300,10 +301,10 @@ impl Agent {
     /// or without AWET), from two shares of the rows, each batch's first half and second half
     /// ([`actor_loss_share`]), side by side when the update has two threads. The shares and
     /// their sum (first + second) are the same with one thread or two.
-    fn actor_step_shares(&self, agent: &Batch, expert: &Batch) -> (f64, GradientsParams) {
+    fn actor_step_shares(&self, agent: &Batch, expert: &Batch, q_scale: f64) -> (f64, GradientsParams) {
         let (dev, aw, preset) = (&self.device, &self.cfg.awet, self.cfg.preset);
         let (n_a, n_e) = (agent.len, if aw.enabled { expert.len } else { 0 });
-        let rows = |ra, re| self.actor_rows(agent, expert, ra, re);
+        let rows = |ra, re| self.actor_rows(agent, expert, ra, re, q_scale);
         let c2 = self.twin().then_some(&self.critic2);
         let whole = || actor_share_grads(&self.actor, actor_loss_share(&self.actor, &self.critic1, c2, &rows(0..n_a, 0..n_e), aw, preset));
         let (h_a, h_e) = (n_a / 2, n_e / 2);

@@ -67,8 +67,9 @@ impl Agent {
             let loss = match self.cfg.preset {
                 Preset::Paper => {
                     let q = self.q_min(s, pa.q);
+                    let q_scale = self.cfg.awet.q_norm.factor(scalar(q.clone().abs().mean()));
                     let l_bc = (pa.bc - a).square().sum_dim(1).mean();
-                    awet::actor_pretrain_loss_paper(q.mean(), l_bc, self.actor.mlp.l2(), c_l, lambda2)
+                    awet::actor_pretrain_loss_paper(q.mean().mul_scalar(q_scale), l_bc, self.actor.mlp.l2(), c_l, lambda2)
                 }
                 Preset::Reference => {
                     let q1 = self.critic1.forward(s, pa.q).mean();

@@ -4,7 +4,9 @@ use std::path::Path;
 
 use rand::Rng;
 
+use super::losses::scalar;
 use super::*;
+use crate::config::QNorm;
 
 fn agent(algo: &str) -> Agent {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/configs/reacher.toml");
@@ -119,9 +121,9 @@ fn actor_step_shares_add_up_to_the_whole_batches() {
         let (b_a, b_e) = (batch(&mut rng, 7), batch(&mut rng, 5));
         let n_e = if a.cfg.awet.enabled { 5 } else { 0 };
         let c2 = a.twin().then_some(&a.critic2);
-        let whole = actor_loss_share(&a.actor, &a.critic1, c2, &a.actor_rows(&b_a, &b_e, 0..7, 0..n_e), &a.cfg.awet, a.cfg.preset);
+        let whole = actor_loss_share(&a.actor, &a.critic1, c2, &a.actor_rows(&b_a, &b_e, 0..7, 0..n_e, 1.0), &a.cfg.awet, a.cfg.preset);
         let (whole_loss, whole_grads) = actor_share_grads(&a.actor, whole);
-        let (loss, grads) = a.actor_step_shares(&b_a, &b_e);
+        let (loss, grads) = a.actor_step_shares(&b_a, &b_e, 1.0);
         assert!((loss - whole_loss).abs() <= 1e-5 * whole_loss.abs().max(1.0), "{setting:?}: {loss} vs {whole_loss}");
         let (g, w) = (a.actor.mlp.flat_grads(&grads), a.actor.mlp.flat_grads(&whole_grads));
         assert_eq!(g.len(), w.len());
@@ -131,6 +133,33 @@ fn actor_step_shares_add_up_to_the_whole_batches() {
             assert!((x - y).abs() <= 1e-5 * scale, "{setting:?}: {x} vs {y}");
         }
     }
+}
+
+/// `awet.q_norm`'s factor multiplies the paper preset's critic terms of eq. 14 and nothing else:
+/// the loss is linear in it, with behaviour cloning alone (`C_l L_BC`) at 0; the shares still
+/// add up to the whole batches with a factor other than 1.
+#[test]
+fn q_scale_multiplies_only_the_critic_terms() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/configs/reacher.toml");
+    let o = ["preset=\"paper\"".to_owned(), "network.hidden=[16, 16]".to_owned()];
+    let a = Agent::new(&Config::load(&path, &o).unwrap_or_else(|e| panic!("{e}")), 10, 2);
+    let mut rng = ChaCha8Rng::seed_from_u64(8);
+    let (b_a, b_e) = (batch(&mut rng, 9), batch(&mut rng, 6));
+    let c2 = a.twin().then_some(&a.critic2);
+    let loss = |s: f64| scalar(actor_loss_share(&a.actor, &a.critic1, c2, &a.actor_rows(&b_a, &b_e, 0..9, 0..6, s), &a.cfg.awet, a.cfg.preset));
+    let (l0, l1, lq) = (loss(0.0), loss(1.0), loss(0.25));
+    // At 0: C_l times the mean squared error of the policy on B_E.
+    let mu = a.actor.forward(a.state_rows(&b_e.obs, 0..6, &a.device));
+    let bc = scalar((mu - matrix(&b_e.act, 6, 2, &a.device)).square().sum().div_scalar(6.0)) * a.cfg.awet.c_l;
+    assert!((l0 - bc).abs() <= 1e-6 * bc.abs().max(1.0), "{l0} vs {bc}");
+    assert!((l1 - l0).abs() > 1e-3, "the critic terms count at 1: {l1} vs {l0}");
+    let want = l0 + 0.25 * (l1 - l0);
+    assert!((lq - want).abs() <= 1e-5 * want.abs().max(1.0), "{lq} vs {want}");
+    let (shares, _) = a.actor_step_shares(&b_a, &b_e, 0.25);
+    assert!((shares - lq).abs() <= 1e-5 * lq.abs().max(1.0), "{shares} vs {lq}");
+    assert_eq!(QNorm::MeanAbs.factor(40.0), 1.0 / 40.0);
+    assert_eq!(QNorm::None.factor(40.0), 1.0);
+    assert!(QNorm::MeanAbs.factor(0.0).is_finite());
 }
 
 /// SAC: twin critics, the actor every update, a Gaussian head of twice the action size

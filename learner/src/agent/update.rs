@@ -132,9 +132,17 @@ impl Agent {
         }
 
         let delay = if self.cfg.algo == Algo::Td3 { on.policy_delay as u64 } else { 1 };
+        // `awet.q_norm`: the batches' mean |Q|, from the critic A_A reads (at the batches' own
+        // actions), weighted by the batches' sizes.
+        let q_scale = if aw.enabled && m.q_expert.is_finite() {
+            let n_e = expert.len as f64;
+            aw.q_norm.factor((n_a as f64 * m.q_agent.abs() + n_e * m.q_expert.abs()) / (n_a as f64 + n_e))
+        } else {
+            1.0
+        };
         if self.updates % delay == 0 && !self.sac() && self.cfg.rlfd.method == Rlfd::None {
             let live = self.freeze_critics();
-            let (loss, g) = self.actor_step_shares(agent, expert);
+            let (loss, g) = self.actor_step_shares(agent, expert, q_scale);
             m.actor_loss = Some(loss);
             self.thaw(live);
             if !loss.is_finite() {
@@ -178,10 +186,10 @@ impl Agent {
                 let pe = self.policy_actions(s_e.clone());
                 let e = ExpertActions { s: s_e, a: a_e, q: pe.q, bc: pe.bc };
                 let c2 = self.twin().then_some(&self.critic2);
-                let loss = awet_actor_loss(&self.critic1, c2, s_a, pa.q, e, (agent.len, expert.len), &aw, self.cfg.preset);
+                let loss = awet_actor_loss(&self.critic1, c2, s_a, pa.q, e, (agent.len, expert.len), q_scale, &aw, self.cfg.preset);
                 // A stochastic policy's entropy term (SAC), weighted like the agent's Q term.
                 let w_qa = match self.cfg.preset {
-                    Preset::Paper => 1.0,
+                    Preset::Paper => q_scale,
                     Preset::Reference => 1e-3 * (1.0 - aw.c_e),
                 };
                 match &log_prob {

@@ -273,6 +273,38 @@ pub struct AwetConfig {
     /// The Sakoe–Chiba radius of the DTW in steps (`None`: unconstrained; `-1` in the file).
     #[serde(with = "dtw_band")]
     pub dtw_band: Option<usize>,
+    /// The scale of the critic's terms in the paper preset's actor losses (optional; `none`).
+    #[serde(default, skip_serializing_if = "QNorm::is_none")]
+    pub q_norm: QNorm,
+}
+
+/// What the critic's terms of the paper preset's actor losses (eq. 5 and 14) are divided by.
+/// Q is in units of return and behaviour cloning in squared action units, so the weight C_l
+/// gives behaviour cloning depends on the task's reward scale.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum QNorm {
+    /// Nothing: the equations as written.
+    #[default]
+    None,
+    /// The batch's mean |Q| (no gradient through it), as TD3+BC (Fujimoto & Gu 2021) scales
+    /// its Q term: eq. 14 on B_A and B_E, from the critic that A_A reads; eq. 5 on its B_E.
+    MeanAbs,
+}
+
+impl QNorm {
+    fn is_none(&self) -> bool {
+        *self == QNorm::None
+    }
+
+    /// The factor of the critic's terms for a batch whose mean |Q| is `mean_abs_q`.
+    pub fn factor(self, mean_abs_q: f64) -> f64 {
+        match self {
+            QNorm::None => 1.0,
+            // Guarded against a batch whose Qs are all 0 (a reward-free start).
+            QNorm::MeanAbs => 1.0 / mean_abs_q.max(1e-6),
+        }
+    }
 }
 
 /// The RLfD baselines of the paper's Table I that are loss changes of the same bases (used with
@@ -518,6 +550,7 @@ fn fill_optional(value: &mut toml::Table) {
     put(None, "checkpoint", toml::Value::try_from(CheckpointConfig::default()).ok());
     put(None, "trust", toml::Value::try_from(TrustConfig::default()).ok());
     put(Some("service"), "idle_warn_s", Some(toml::Value::Integer(default_idle_warn_s() as i64)));
+    put(Some("awet"), "q_norm", toml::Value::try_from(QNorm::default()).ok());
 }
 
 fn apply_override(table: &mut toml::Table, spec: &str) -> Result<(), String> {

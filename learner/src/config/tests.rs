@@ -58,6 +58,11 @@ fn overrides_and_validation() {
     assert!(e.ends_with("online.sac_alpha must be positive, got -1"), "{e}");
     let c = load_with(&["online.q_e_tail=\"hold\""]).expect("valid");
     assert_eq!(c.online.q_e_tail, QeTail::Hold);
+    assert_eq!(load_with(&[]).expect("valid").awet.q_norm, QNorm::None);
+    let c = load_with(&["awet.q_norm=\"mean_abs\""]).expect("valid");
+    assert_eq!(c.awet.q_norm, QNorm::MeanAbs);
+    let e = load_with(&["awet.q_norm=\"max\""]).err().unwrap_or_default();
+    assert!(e.contains("unknown variant `max`") && e.contains("awet.q_norm"), "{e}");
     let e = load_with(&["online.q_e_tail=\"hold\"", "online.gamma=1.0"]).err().unwrap_or_default();
     assert!(e.ends_with("online.gamma must be under 1 with online.q_e_tail = \"hold\", got 1"), "{e}");
 }
