@@ -160,8 +160,12 @@ fn run_hash(run: &Run) -> Result<String, Failure> {
     if !out.status.success() {
         return Err(usage(anyhow!("{}: {}", run.name, String::from_utf8_lossy(&out.stderr).trim())));
     }
-    let digest = Sha256::digest(&out.stdout);
-    Ok(digest.iter().take(8).map(|b| format!("{b:02x}")).collect())
+    Ok(hash_of(&out.stdout))
+}
+
+/// The first 16 hex digits of the SHA-256 of a resolved config's text.
+fn hash_of(config: &[u8]) -> String {
+    Sha256::digest(config).iter().take(8).map(|b| format!("{b:02x}")).collect()
 }
 
 /// The ledger's records (a missing ledger holds none; a line that does not parse, such as a
@@ -198,6 +202,13 @@ fn execute(run: &Run, hash: &str, run_dir: &Path, update_threads: usize) -> anyh
     let status = |d: &Path| std::fs::read_to_string(d.join("report.json")).ok().and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok()).map(|r| r["status"].as_str().unwrap_or("done").to_owned());
     let resume = run_dir.exists();
     if status(run_dir).as_deref() != Some("done") {
+        // The config files are read again when the learner starts: one edited since the plan
+        // began would train another config under this run's hash.
+        if !resume && run_hash(run).map_err(|e| match e {
+            Failure::Usage(e) | Failure::Other(e) => e,
+        })? != hash {
+            return Err(anyhow!("its config resolves differently than when the plan started (a config file was edited meanwhile); run the plan again"));
+        }
         if resume {
             println!("resume {hash} {}: its directory holds an unfinished try", run.name);
         }
@@ -215,6 +226,13 @@ fn execute(run: &Run, hash: &str, run_dir: &Path, update_threads: usize) -> anyh
         if status(run_dir).as_deref() == Some("interrupted") {
             return Err(anyhow!("the learner was stopped; run the plan again to resume it"));
         }
+    }
+    // The config the learner ran, as it wrote it, must be this run's.
+    let ran = std::fs::read(run_dir.join("config.toml")).context("config.toml")?;
+    if hash_of(&ran) != hash {
+        let aside = run_dir.with_extension(format!("other-config-{}", hash_of(&ran)));
+        std::fs::rename(run_dir, &aside).with_context(|| format!("moving {} aside", run_dir.display()))?;
+        return Err(anyhow!("the learner ran another config than the plan's (a config file was edited while it ran): moved to {}; run the plan again", aside.display()));
     }
     let text = std::fs::read_to_string(run_dir.join("report.json")).context("report.json")?;
     let r: serde_json::Value = serde_json::from_str(&text).context("report.json")?;
@@ -295,6 +313,14 @@ pub fn run(a: ExperimentArgs) -> Result<(), Failure> {
                 loop {
                     let Some((run, hash)) = queue.lock().unwrap_or_else(|p| p.into_inner()).pop_front() else { return };
                     let run_dir = a.runs_dir.join(&hash);
+                    // Another plan run at the same time (one sharing this run) may have
+                    // finished it since this one started: its ledger line is already there.
+                    if finished(&a.ledger).is_ok_and(|done| done.contains(&hash)) {
+                        let mut n = finished_count.lock().unwrap_or_else(|p| p.into_inner());
+                        *n += 1;
+                        println!("[{n}/{total}] skip {hash} {}: in the ledger since the plan started", run.name);
+                        continue;
+                    }
                     println!("start {hash} {}", run.name);
                     let result = execute(&run, &hash, &run_dir, update_threads).and_then(|rec| append(&a.ledger, &rec).map(|()| rec));
                     let mut n = finished_count.lock().unwrap_or_else(|p| p.into_inner());

@@ -35,7 +35,7 @@ pub const END: &str = "<!-- awet report: end -->";
 const TASKS: [&str; 4] = ["pendulum", "reacher", "pusher", "fetch_reach"];
 
 /// Overrides the agent's label already shows (or that every run of a setting varies).
-const NAMED: [&str; 10] = ["seed", "online.episodes", "preset", "algo", "awet.enabled", "awet.advantage", "awet.early_termination", "awet.clip", "demos.count", "rlfd.method"];
+const NAMED: [&str; 11] = ["seed", "online.episodes", "preset", "algo", "awet.enabled", "awet.advantage", "awet.early_termination", "awet.clip", "demos.count", "rlfd.method", "awet.q_norm"];
 
 /// How a run was trained, from its `config.toml`.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -47,6 +47,9 @@ pub struct Agent {
     pub rlfd: String,
     /// The ablation switches away from the paper's AWET: `no_AA`, `no_ET`, `no C_clip`, …
     pub ablations: Vec<String>,
+    /// `awet.q_norm = "mean_abs"`: the actor losses' critic terms divided by the batch's mean
+    /// |Q| (a deviation from eq. 14 made for a task, not an ablation of the paper's).
+    pub q_norm: bool,
 }
 
 impl Agent {
@@ -79,12 +82,14 @@ impl Agent {
             }
         }
         let rlfd = if awet { "none".to_owned() } else { text(&["rlfd", "method"]).unwrap_or_else(|| "none".into()) };
-        Some(Agent { algo: text(&["algo"]).unwrap_or_else(|| "td3".into()), awet, preset: text(&["preset"]).unwrap_or_default(), rlfd, ablations })
+        let q_norm = awet && text(&["awet", "q_norm"]).is_some_and(|q| q != "none");
+        Some(Agent { algo: text(&["algo"]).unwrap_or_else(|| "td3".into()), awet, preset: text(&["preset"]).unwrap_or_default(), rlfd, ablations, q_norm })
     }
 
     pub fn label(&self) -> String {
         let base = self.algo.to_uppercase();
         let mut l = match (self.awet, self.rlfd.as_str()) {
+            (true, _) if self.q_norm => format!("AWET-{base} ({}, Q / mean |Q|)", self.preset),
             (true, _) => format!("AWET-{base} ({})", self.preset),
             (false, "ddpgfd") => format!("DDPGfD (on {base})"),
             (false, "awac") => format!("AWAC (on {base})"),
@@ -661,6 +666,8 @@ mod tests {
         let no_aa_no_et = Agent::from_config("algo = \"td3\"\npreset = \"paper\"\n[awet]\nenabled = true\nadvantage = \"none\"\nearly_termination = false\n").expect("agent");
         assert_eq!(no_aa_no_et.paper("fetch_reach"), Some("48.0% (Table IV)"));
         assert_eq!(no_aa_no_et.paper("nope"), None);
+        let q_norm = Agent::from_config("algo = \"td3\"\npreset = \"paper\"\n[awet]\nenabled = true\nq_norm = \"mean_abs\"\n").expect("agent");
+        assert_eq!((q_norm.label().as_str(), q_norm.paper("pendulum")), ("AWET-TD3 (paper, Q / mean |Q|)", Some("100% (−130.8)")));
         let demos = Agent::from_config("algo = \"td3\"\npreset = \"paper\"\n[demos]\ncount = 40\n").expect("agent");
         assert_eq!((demos.paper("pusher"), demos.paper("reacher")), (Some("64.3% (Table II)"), None));
         let ddpg = Agent::from_config("algo = \"ddpg\"\npreset = \"paper\"\n").expect("agent");

@@ -13,12 +13,14 @@ For each checkpoint (a raw-input Pendulum run: `network.obs_norm = "none"`), pri
   then the policy, 300 steps, γ = 0.98) on the last 2 000 states of D_A, near the top
   (|θ| < 0.2) and away from it;
 - the per-sample gradient of each term of eq. 14 with respect to the policy's action: behaviour
-  cloning (2 C_l (μ − a) on B_E), the critic's term on B_E (−(1 − C_l) ∂Q/∂a) and on B_A (−∂Q/∂a).
-  With `--c-l X` the C_l of the run (0.9 by default).
+  cloning (2 C_l (μ − a) on B_E), the critic's term on B_E (−(1 − C_l) s ∂Q/∂a) and on B_A
+  (−s ∂Q/∂a), with the run's C_l and s = 1, or 1 / mean |Q| with `awet.q_norm = "mean_abs"`
+  (the mean over D_A's last 2 000 and D_E, at their own actions), read from the checkpoint.
 """
 import json
 import struct
 import sys
+import tomllib
 
 import numpy as np
 
@@ -26,10 +28,12 @@ G_OVER_INERTIA, TORQUE_GAIN, DT, GAMMA = 15.0, 3.0, 0.05, 0.98
 
 
 def load(path):
+    """The checkpoint's tensors (float64) and its run's config."""
     with open(path, "rb") as f:
         data = f.read()
     n = struct.unpack("<Q", data[:8])[0]
     header = json.loads(data[8:8 + n])
+    config = tomllib.loads(json.loads(header["__metadata__"]["state"])["config"])
     out = {}
     for k, v in header.items():
         dtype = {"F32": np.float32, "F64": np.float64}.get(v.get("dtype")) if k != "__metadata__" else None
@@ -37,7 +41,7 @@ def load(path):
             continue
         s, e = v["data_offsets"]
         out[k] = np.frombuffer(data[8 + n + s:8 + n + e], dtype=dtype).reshape(v["shape"]).astype(np.float64)
-    return out
+    return out, config
 
 
 def mlp(t, prefix, x, out_tanh):
@@ -89,8 +93,10 @@ def dq_da(t, o, a, eps=1e-3):
     return (q_min(t, o, np.clip(a + eps, -1, 1)) - q_min(t, o, np.clip(a - eps, -1, 1))) / (2 * eps)
 
 
-def report(path, c_l):
-    t = load(path)
+def report(path):
+    t, config = load(path)
+    c_l = config["awet"]["c_l"]
+    mean_abs = config["awet"].get("q_norm", "none") == "mean_abs"
     print(f"== {path}")
     ths = np.linspace(-0.3, 0.3, 601)
     u = torque(t, ths, np.zeros_like(ths))
@@ -117,14 +123,21 @@ def report(path, c_l):
               f" (true Q there {true[near].min():.2f} to {true[near].max():.2f}); away {err[~near].mean():+.2f} ± {err[~near].std():.2f}")
         mu_a = mlp(t, "actor", o, True)[:, 0]
         g_qa = np.abs(dq_da(t, o, mu_a))
+        q_abs = [np.abs(q_min(t, o, a))]
     if "d_e/obs" in t:
         oe, ae = t["d_e/obs"], t["d_e/act"][:, 0]
         th_e = np.arctan2(oe[:, 1], oe[:, 0])
         mu_e = mlp(t, "actor", oe, True)[:, 0]
         g_bc = np.abs(2 * c_l * (mu_e - ae))
         g_qe = np.abs((1 - c_l) * dq_da(t, oe, mu_e))
+        scale = 1.0
+        if mean_abs:
+            scale = 1.0 / np.concatenate((q_abs if has_d_a else []) + [np.abs(q_min(t, oe, ae))]).mean()
+            g_qe *= scale
+            if has_d_a:
+                g_qa *= scale
         near_e = np.abs(th_e) < 0.2
-        line = (f"  |∂L/∂a| per sample, median near the top (all): BC {np.median(g_bc[near_e]):.4f} ({np.median(g_bc):.4f}), "
+        line = (f"  |∂L/∂a| per sample (C_l = {c_l}, s = {scale:.4f}), median near the top (all): BC {np.median(g_bc[near_e]):.4f} ({np.median(g_bc):.4f}), "
                 f"critic on B_E {np.median(g_qe[near_e]):.3f} ({np.median(g_qe):.3f})")
         if has_d_a:
             line += f", critic on B_A {np.median(g_qa[near]):.3f} ({np.median(g_qa):.3f})"
@@ -132,13 +145,7 @@ def report(path, c_l):
 
 
 if __name__ == "__main__":
-    args = sys.argv[1:]
-    c_l = 0.9
-    if "--c-l" in args:
-        i = args.index("--c-l")
-        c_l = float(args[i + 1])
-        del args[i:i + 2]
-    if not args:
+    if len(sys.argv) < 2:
         sys.exit(__doc__)
-    for p in args:
-        report(p, c_l)
+    for p in sys.argv[1:]:
+        report(p)

@@ -120,3 +120,89 @@ fn a_plan_killed_whole_resumes_every_run_from_its_checkpoint() {
         assert_eq!(awet_tests::procs::read_json(&run_dir.join("report.json"))["status"], "done");
     }
 }
+
+/// Two plans at once that share a run: the one that reaches it second, after the first has
+/// finished it, skips it instead of writing its ledger line again. Plan B is stopped (SIGSTOP,
+/// its whole process group) during its first run while plan A runs the shared one, then goes on.
+#[test]
+fn a_run_that_another_plan_finished_meanwhile_is_skipped() {
+    use std::os::unix::process::CommandExt;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (config, demos) = (repo_root().join("deploy/configs/pendulum.toml"), dir.path().join("pendulum.npz"));
+    let recorded = Command::new(bin("awet")).current_dir(repo_root()).args(["demos", "record", "--task", "pendulum", "--out"]).arg(&demos).output().expect("awet demos");
+    assert!(recorded.status.success(), "{}", String::from_utf8_lossy(&recorded.stderr));
+    let setting = |name: &str, critic_steps: usize, seed: u64| {
+        format!(
+            "[[setting]]\nname = \"{name}\"\nconfig = \"{}\"\nset = [\"online.episodes=2\", \"offline.critic_steps={critic_steps}\", \"offline.actor_steps=10\", \"eval.every=1\", \"eval.episodes=2\", 'demos.path=\"{}\"']\nseeds = [{seed}]\n",
+            config.display(),
+            demos.display()
+        )
+    };
+    let (plan_a, plan_b) = (dir.path().join("a.toml"), dir.path().join("b.toml"));
+    std::fs::write(&plan_a, setting("shared", 10, 0)).expect("plan a");
+    std::fs::write(&plan_b, setting("first", 1000, 1) + &setting("shared", 10, 0)).expect("plan b");
+    let (ledger, runs) = (dir.path().join("ledger.jsonl"), dir.path().join("runs"));
+    let args = |plan: &std::path::Path| -> Vec<std::ffi::OsString> {
+        ["--plan".into(), plan.into(), "--ledger".into(), ledger.clone().into(), "--runs-dir".into(), runs.clone().into()].into()
+    };
+    let mut b = Command::new(bin("awet")).current_dir(repo_root()).arg("experiment").args(args(&plan_b)).process_group(0).stdout(std::process::Stdio::piped()).spawn().expect("plan b");
+    let t0 = std::time::Instant::now();
+    while std::fs::read_dir(&runs).into_iter().flatten().count() == 0 {
+        assert!(b.try_wait().expect("wait").is_none(), "plan b ended before its first run started");
+        assert!(t0.elapsed() < std::time::Duration::from_secs(120), "plan b's first run did not start");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    let signal = |s: &str| assert!(Command::new("kill").args([s, "--", &format!("-{}", b.id())]).status().expect("kill").success());
+    signal("-STOP");
+    let a: Vec<std::ffi::OsString> = args(&plan_a);
+    let (ok, _, out, err) = experiment(&a.iter().map(|s| s.as_os_str()).collect::<Vec<_>>());
+    signal("-CONT");
+    assert!(ok, "{out}\n{err}");
+    let b = b.wait_with_output().expect("plan b");
+    let out_b = String::from_utf8_lossy(&b.stdout).into_owned();
+    assert!(b.status.success(), "{out_b}");
+    assert!(out_b.contains("skip ") && out_b.contains("shared/seed0: in the ledger since the plan started"), "{out_b}");
+    let names: Vec<String> = std::fs::read_to_string(&ledger).expect("ledger").lines().map(|l| serde_json::from_str::<Value>(l).expect("record")["name"].as_str().unwrap_or_default().to_owned()).collect();
+    assert_eq!(names, ["shared/seed0", "first/seed1"], "each run once in the ledger");
+}
+
+/// A config file edited while its plan runs: the runs not yet started fail, naming why, instead
+/// of training the edited config under the hash of the old one, and every ledger line's run
+/// directory holds the config its hash names.
+#[test]
+fn a_config_edited_while_its_plan_runs_is_not_run_under_the_old_hash() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (config, demos) = (dir.path().join("pendulum.toml"), dir.path().join("pendulum.npz"));
+    std::fs::copy(repo_root().join("deploy/configs/pendulum.toml"), &config).expect("config");
+    let plan = dir.path().join("plan.toml");
+    std::fs::write(
+        &plan,
+        format!(
+            "[[setting]]\nname = \"edited\"\nconfig = \"{}\"\nset = [\"online.episodes=2\", \"offline.critic_steps=10\", \"offline.actor_steps=10\", \"eval.every=1\", \"eval.episodes=2\", 'demos.path=\"{}\"']\nseeds = [0, 1]\n",
+            config.display(),
+            demos.display()
+        ),
+    )
+    .expect("plan");
+    let (ledger, runs) = (dir.path().join("ledger.jsonl"), dir.path().join("runs"));
+    let args: [&std::ffi::OsStr; 6] = ["--plan".as_ref(), plan.as_os_str(), "--ledger".as_ref(), ledger.as_os_str(), "--runs-dir".as_ref(), runs.as_os_str()];
+    let child = Command::new(bin("awet")).current_dir(repo_root()).arg("experiment").args(args).stdout(std::process::Stdio::piped()).spawn().expect("awet experiment");
+    let t0 = std::time::Instant::now();
+    while std::fs::read_dir(&runs).into_iter().flatten().count() == 0 {
+        assert!(t0.elapsed() < std::time::Duration::from_secs(120), "the plan's first run did not start");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    let text = std::fs::read_to_string(&config).expect("config");
+    std::fs::write(&config, text.replace("gamma = 0.98", "gamma = 0.97")).expect("edit");
+    let out = child.wait_with_output().expect("awet experiment");
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(!out.status.success(), "{stdout}");
+    assert!(stdout.contains("edited/seed1: its config resolves differently than when the plan started"), "{stdout}");
+    for line in std::fs::read_to_string(&ledger).unwrap_or_default().lines() {
+        let r: Value = serde_json::from_str(line).expect("record");
+        let ran = std::fs::read(std::path::Path::new(r["run_dir"].as_str().expect("run_dir")).join("config.toml")).expect("config.toml");
+        use sha2::Digest;
+        let hash: String = sha2::Sha256::digest(&ran).iter().take(8).map(|b| format!("{b:02x}")).collect();
+        assert_eq!(r["hash"].as_str(), Some(hash.as_str()), "{r}");
+    }
+}

@@ -5,9 +5,11 @@
 //! behaviour.
 //!
 //! The floating-point results depend on the matrix kernels the CPU runs (AVX-512 or AVX2 FMA:
-//! different accumulation orders), so the file holds one entry per kernel class. On a class with
-//! no entry, the test checks instead that two runs give the same fingerprint, and says how to
-//! record one: `AWET_BLESS=1 cargo test -p awet-tests --test trainer_fingerprint`.
+//! different accumulation orders), so the file holds one entry per kernel class. For a class or a
+//! task with no entry (one whose default config changed since the class's entry was recorded:
+//! an entry is recorded only on a machine of its class), the test checks instead that two runs
+//! give the same fingerprint, and says how to record one:
+//! `AWET_BLESS=1 cargo test -p awet-tests --test trainer_fingerprint`.
 
 use std::path::Path;
 
@@ -65,15 +67,13 @@ fn trainer_output_is_bit_identical_to_the_recorded_fingerprints() {
         eprintln!("recorded the fingerprints of {class} in {GOLDEN}");
         return;
     }
-    match golden.get(&class) {
-        Some(want) => {
-            for (task, got) in &mine {
-                assert_eq!(Some(got), want.get(task), "{task}: the trainer's output changed on {class} (fingerprints in {GOLDEN})");
-            }
-        }
-        None => {
-            eprintln!("no fingerprints for {class} in {GOLDEN}: checking that two runs agree; record them with AWET_BLESS=1");
-            for (task, got) in &mine {
+    for (task, got) in &mine {
+        match golden.get(&class).and_then(|want| want.get(task)) {
+            Some(want) => assert_eq!(got, want, "{task}: the trainer's output changed on {class} (fingerprints in {GOLDEN})"),
+            // A class, or a task of it, with no entry (a config's default changed since it was
+            // recorded there): two runs must agree.
+            None => {
+                eprintln!("no fingerprint for {task} on {class} in {GOLDEN}: checking that two runs agree; record it with AWET_BLESS=1");
                 let demos = dir.path().join(format!("{task}.npz"));
                 assert_eq!(got.as_str(), Some(fingerprint(task, &demos).as_str()), "{task}: two runs of the trainer differ on {class}");
             }
