@@ -116,8 +116,8 @@ def report(path):
     if has_d_a:
         o, a = t["d_a/obs"][-2000:], t["d_a/act"][-2000:, 0]
         th_a = np.arctan2(o[:, 1], o[:, 0])
-        err = q_min(t, o, a) - mc_q(t, th_a, o[:, 2].copy(), 2.0 * a)
         true = mc_q(t, th_a, o[:, 2].copy(), 2.0 * a)
+        err = q_min(t, o, a) - true
         near = np.abs(th_a) < 0.2
         print(f"  critics − Monte-Carlo Q^π on D_A's last 2000: near the top (n = {near.sum()}) {err[near].mean():+.2f} ± {err[near].std():.2f}"
               f" (true Q there {true[near].min():.2f} to {true[near].max():.2f}); away {err[~near].mean():+.2f} ± {err[~near].std():.2f}")

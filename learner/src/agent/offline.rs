@@ -8,7 +8,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::awet;
 use crate::buffer::{Batch, ExpertBuffer};
-use crate::config::Preset;
+use crate::config::{Preset, QNorm};
 use crate::fpu::FlushDenormals;
 use crate::nets::{matrix, Actor, Critic};
 
@@ -67,7 +67,11 @@ impl Agent {
             let loss = match self.cfg.preset {
                 Preset::Paper => {
                     let q = self.q_min(s, pa.q);
-                    let q_scale = self.cfg.awet.q_norm.factor(scalar(q.clone().abs().mean()));
+                    // The batch's mean |Q| is read back only where `awet.q_norm` uses it.
+                    let q_scale = match self.cfg.awet.q_norm {
+                        QNorm::None => 1.0,
+                        norm => norm.factor(scalar(q.clone().abs().mean())),
+                    };
                     let l_bc = (pa.bc - a).square().sum_dim(1).mean();
                     awet::actor_pretrain_loss_paper(q.mean().mul_scalar(q_scale), l_bc, self.actor.mlp.l2(), c_l, lambda2)
                 }
