@@ -34,6 +34,12 @@ pub enum Command {
     /// The ledger as tables (success per setting beside the paper's, Wilcoxon tests, training
     /// time) and learning-curve plots, written into the results page between its markers.
     Report(ReportArgs),
+    /// Write a trained policy for use elsewhere: ONNX (onnxruntime) or safetensors (named as
+    /// a Stable-Baselines3 actor's state dict). Both give the action in the task's units.
+    Export(ExportArgs),
+    /// The actions a policy takes, in the task's units, for given observations: what `awet
+    /// eval` would send the task (reads a float64 .npy [n, obs_dim], writes one [n, act_dim]).
+    Act(ActArgs),
     /// Benchmarks (figures for the docs; nothing here is a test).
     Bench {
         #[command(subcommand)]
@@ -80,6 +86,45 @@ pub struct EvalArgs {
     /// Print one JSON object instead of a table.
     #[arg(long)]
     pub json: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ExportFormat {
+    Onnx,
+    Safetensors,
+}
+
+#[derive(Debug, Args)]
+pub struct ExportArgs {
+    /// The policy file the learner wrote (`RUN_DIR/policy.npz`).
+    #[arg(long)]
+    pub policy: PathBuf,
+    /// onnx or safetensors.
+    #[arg(long, value_enum)]
+    pub format: ExportFormat,
+    /// The file to write.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The task (its action bounds are built in); default: `task` of the run's `config.toml`
+    /// beside the policy file.
+    #[arg(long)]
+    pub task: Option<TaskName>,
+}
+
+#[derive(Debug, Args)]
+pub struct ActArgs {
+    /// The policy file the learner wrote (`RUN_DIR/policy.npz`).
+    #[arg(long)]
+    pub policy: PathBuf,
+    /// The task; default: `task` of the run's `config.toml` beside the policy file.
+    #[arg(long)]
+    pub task: Option<TaskName>,
+    /// Observations: a float64 .npy of shape [n, obs_dim].
+    #[arg(long)]
+    pub obs: PathBuf,
+    /// Where the actions go: a float64 .npy of shape [n, act_dim].
+    #[arg(long)]
+    pub out: PathBuf,
 }
 
 #[derive(Debug, Subcommand)]

@@ -7,6 +7,8 @@
 //! - `awet status`: a running learner's status over gRPC.
 //! - `awet experiment`, `awet report`: resumable plans of training runs into a ledger, and the
 //!   ledger as tables and plots.
+//! - `awet export`, `awet act`: a trained policy as ONNX or safetensors, and the actions it
+//!   takes for given observations (what the exported files are checked against).
 //! - `awet bench env`: environment steps per second beside raw `mj_step`.
 //!
 //! The binary is thin: parse, run, print `{:#}` of any error and exit 64 for bad usage or
@@ -16,6 +18,7 @@ mod args;
 mod bench;
 mod commands;
 mod experiment;
+mod export;
 mod report;
 mod status;
 
@@ -38,6 +41,8 @@ fn main() -> ExitCode {
         Command::Demos { command: DemosCommand::Record(a) } => commands::record(a),
         Command::Demos { command: DemosCommand::Check(a) } => commands::check(a),
         Command::Status(a) => status::status(a),
+        Command::Export(a) => export::export(a),
+        Command::Act(a) => export::act(a),
         Command::Bench { command: BenchCommand::Env(a) } => bench::env(a),
         Command::Bench { command: BenchCommand::Dtw(a) } => bench::dtw(a),
     };

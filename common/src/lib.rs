@@ -11,6 +11,7 @@
 //! - [`replay`]: replays an exact state and action list, for comparisons with Gymnasium.
 //! - [`dtw`]: dynamic time warping, the similarity threshold and the half-episode check.
 //! - [`mlp`]: a trained policy as plain weights: forward pass and file.
+//! - [`export`]: a trained policy as ONNX and as safetensors, for use elsewhere.
 //! - [`protocol`]: the actor–learner messages (assignment, rollout, weights, status) both sides
 //!   use; the wire formats convert to them at the edge.
 //! - [`rollout`]: one training episode with exploration noise and the half-episode ET check.
@@ -23,6 +24,7 @@ pub mod demos;
 pub mod dtw;
 pub mod eval;
 pub mod experts;
+pub mod export;
 pub mod mlp;
 pub mod npy;
 pub mod policy;

@@ -1,5 +1,5 @@
 //! The run directory both learners write: `config.toml`, `metrics.jsonl`, `eval.jsonl`,
-//! `policy.npz` and `report.json`.
+//! `policy.npz` (with `policy.onnx` beside it) and `report.json`.
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -8,6 +8,7 @@ use std::time::Instant;
 
 use awet_common::eval::EvalReport;
 use awet_common::mlp::MlpPolicy;
+use awet_common::tasks::EnvSpec;
 use serde::Serialize;
 
 use crate::config::Config;
@@ -15,7 +16,8 @@ use crate::error::TrainError;
 use crate::report::Report;
 
 /// The files a run writes into its directory; one of them there means the directory holds a run.
-pub const RUN_FILES: [&str; 6] = ["config.toml", "metrics.jsonl", "eval.jsonl", "policy.npz", "report.json", "status.json"];
+pub const RUN_FILES: [&str; 7] =
+    ["config.toml", "metrics.jsonl", "eval.jsonl", "policy.npz", "policy.onnx", "report.json", "status.json"];
 
 /// One line of `eval.jsonl`.
 #[derive(Debug, Serialize)]
@@ -203,9 +205,12 @@ impl RunDir {
         self.metrics.flush().map_err(&io)
     }
 
-    /// Saves the final policy as `policy.npz`.
-    pub fn save_policy(&self, policy: &MlpPolicy) -> Result<(), TrainError> {
-        policy.save(&self.path.join("policy.npz")).map_err(io_error(&self.path))
+    /// Saves the final policy as `policy.npz`, and as `policy.onnx` (observation → action in
+    /// the task's units, [`awet_common::export`]).
+    pub fn save_policy(&self, policy: &MlpPolicy, spec: &EnvSpec) -> Result<(), TrainError> {
+        policy.save(&self.path.join("policy.npz")).map_err(io_error(&self.path))?;
+        let onnx = awet_common::export::onnx(policy, spec).map_err(|e| io_error(&self.path)(std::io::Error::other(e)))?;
+        std::fs::write(self.path.join("policy.onnx"), onnx).map_err(io_error(&self.path))
     }
 
     /// Completes `report` with the wall time and the first episode at 95%, and writes it as

@@ -195,7 +195,7 @@ pub fn run(cfg: &Config, run_dir: &Path, resume: bool, shutdown: &Shutdown) -> R
     }
 
     let mut policy = agent.policy();
-    out.save_policy(&policy)?;
+    out.save_policy(&policy, eval_env.spec())?;
     let Progress { kept, discarded, failed, .. } = p;
     let counts = |r: Report| Report { episodes: kept, discarded, failed, updates: agent.updates(), s_th: threshold, offline_seconds: offline.seconds, ..r };
     if shutdown.is_triggered() {

@@ -185,7 +185,7 @@ pub fn run(cfg: &Config, run_dir: &Path, resume: bool, shutdown: &Shutdown) -> R
     }
 
     let mut policy = agent.policy();
-    out.save_policy(&policy)?;
+    out.save_policy(&policy, eval_env.spec())?;
     let counts = |r: Report, owner: &Owner| Report {
         episodes: owner.st.episodes_kept as usize,
         discarded: owner.st.episodes_discarded as usize,
