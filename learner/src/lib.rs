@@ -9,6 +9,7 @@
 //!   update, with AWET's losses and the RLfD baselines'.
 //! - [`fpu`]: denormal floats flushed to zero while the networks train.
 //! - [`malloc`]: the allocator keeps freed memory for the next update.
+//! - [`metrics`]: the Prometheus endpoint (`learner --metrics ADDR`).
 //! - [`offline`]: what both learners do before the online stage: demonstrations, D_E, S_th,
 //!   the offline pre-training, the ET check.
 //! - [`report`]: `report.json` and the per-episode means of the update metrics.
@@ -31,6 +32,7 @@ pub mod config;
 pub mod error;
 pub mod fpu;
 pub mod malloc;
+pub mod metrics;
 pub mod nets;
 pub mod offline;
 pub mod report;

@@ -30,7 +30,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use tracing::{info, info_span};
 
-use crate::agent::Agent;
+use crate::agent::{Agent, UpdateMetrics};
 use crate::buffer::{AgentBuffer, Batch};
 use crate::checkpoint::{self, Checkpoint, Tensors};
 use crate::config::{Config, TimeLimit};
@@ -121,11 +121,24 @@ pub fn run(cfg: &Config, run_dir: &Path, resume: bool, shutdown: &Shutdown) -> R
     let mut d_a = AgentBuffer::new(obs_dim, act_dim, cfg.online.buffer_size);
     let t = cfg.online.episode_steps;
     let (mut out, offline, mut p) = start(cfg, run_dir, resume, &mut agent, &mut rng, &mut d_a, shutdown)?;
+    let mut metrics = cfg.service.metrics.map(crate::metrics::Served::start).transpose()?;
     let writer = checkpoint::Writer::new(checkpoint::folder(run_dir));
     if p.attempt == 0 {
         writer.submit(snapshot(cfg, &mut out, &offline, p, &rng, &agent, &d_a)?, 0);
     }
     let expert = offline.expert.as_ref();
+    let mut last = UpdateMetrics::default();
+    let sample = |phase: &str, p: &Progress, agent: &Agent, d_a: &AgentBuffer, last: &UpdateMetrics, wall_seconds: f64| crate::metrics::Sample {
+        phase: phase.to_owned(),
+        updates: agent.updates(),
+        episodes_kept: p.kept as u64,
+        episodes_discarded: p.discarded as u64,
+        agent_buffer: d_a.len() as u64,
+        expert_buffer: expert.map_or(0, |e| e.len()) as u64,
+        last: *last,
+        wall_seconds,
+        ..Default::default()
+    };
     let threshold = offline.threshold;
     let _online = info_span!("online").entered();
     let spec = RolloutSpec {
@@ -168,7 +181,8 @@ pub fn run(cfg: &Config, run_dir: &Path, resume: bool, shutdown: &Shutdown) -> R
             let mut sum = Summary::default();
             for _ in 0..n_updates {
                 agent.sample(&mut rng, &d_a, expert, &mut batch_a, &mut batch_e);
-                sum.add(&agent.update(&batch_a, &batch_e));
+                last = agent.update(&batch_a, &batch_e);
+                sum.add(&last);
             }
             line.means = sum.means();
             line.updates = agent.updates();
@@ -180,6 +194,9 @@ pub fn run(cfg: &Config, run_dir: &Path, resume: bool, shutdown: &Shutdown) -> R
         if line.kept && (kept % cfg.eval.every == 0) && kept < cfg.online.episodes {
             let report = evaluate(&mut eval_env, &mut agent.policy(), cfg.eval.episodes, cfg.seed);
             out.eval(kept, agent.updates(), &report)?;
+            if let Some(m) = &mut metrics {
+                m.eval = Some((report.success_rate, kept as u64));
+            }
             info!(
                 "episode {kept}/{} ({} discarded): eval success {:.0}%, return {:.2}, {:.0} s",
                 cfg.online.episodes,
@@ -191,6 +208,12 @@ pub fn run(cfg: &Config, run_dir: &Path, resume: bool, shutdown: &Shutdown) -> R
         }
         if line.kept && kept % cfg.checkpoint.every == 0 && kept < cfg.online.episodes {
             writer.submit(snapshot(cfg, &mut out, &offline, p, &rng, &agent, &d_a)?, kept as u64);
+            if let Some(m) = &mut metrics {
+                m.checkpoint_at = Some(std::time::Instant::now());
+            }
+        }
+        if let Some(m) = &mut metrics {
+            m.record(sample("online", &p, &agent, &d_a, &last, out.elapsed()));
         }
     }
 
@@ -208,6 +231,10 @@ pub fn run(cfg: &Config, run_dir: &Path, resume: bool, shutdown: &Shutdown) -> R
     writer.finish();
     let fin = evaluate(&mut eval_env, &mut policy, cfg.eval.episodes, cfg.seed);
     out.eval(kept, agent.updates(), &fin)?;
+    if let Some(m) = &mut metrics {
+        m.eval = Some((fin.success_rate, kept as u64));
+        m.record(sample("done", &p, &agent, &d_a, &last, out.elapsed()));
+    }
     let report = out.finish(counts(Report::from_eval(cfg, &fin)))?;
     info!(
         "done: {kept} episodes kept, {discarded} discarded; success {:.0}%, return {:.2}; {:.0} s; run directory {}",

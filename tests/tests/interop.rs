@@ -151,3 +151,172 @@ fn the_readme_onnx_snippet_runs_as_written() {
         text.replace(['[', ']'], " ").split_whitespace().map(|v| v.parse().expect("a number")).collect();
     assert!(values.len() == 2 && values.iter().all(|v| v.is_finite() && v.abs() <= 1.0), "printed {text}");
 }
+
+/// One GET of `path` from `addr` over HTTP/1.1: the status line and the body.
+fn http_get(addr: &str, path: &str) -> (String, String) {
+    use std::io::{Read, Write};
+    let mut s = std::net::TcpStream::connect(addr).unwrap_or_else(|e| panic!("connect {addr}: {e}"));
+    s.set_read_timeout(Some(std::time::Duration::from_secs(10))).expect("timeout");
+    write!(s, "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n").expect("send");
+    let mut raw = Vec::new();
+    s.read_to_end(&mut raw).expect("read");
+    let text = String::from_utf8(raw).expect("utf-8");
+    let (head, body) = text.split_once("\r\n\r\n").expect("an HTTP response");
+    let body = if head.to_ascii_lowercase().contains("transfer-encoding: chunked") { unchunk(body) } else { body.to_owned() };
+    (head.lines().next().unwrap_or_default().to_owned(), body)
+}
+
+fn unchunk(mut body: &str) -> String {
+    let mut out = String::new();
+    while let Some((size, rest)) = body.split_once("\r\n") {
+        let n = usize::from_str_radix(size.trim(), 16).expect("a chunk size");
+        if n == 0 {
+            break;
+        }
+        out.push_str(&rest[..n]);
+        body = &rest[n + 2..];
+    }
+    out
+}
+
+/// The samples of each text, parsed by prometheus_client: `(name, labels, value)`.
+fn parse_exposition(texts: &[String]) -> Vec<Vec<(String, serde_json::Value, f64)>> {
+    let v = python_json("tests/python/prom_parse.py", &serde_json::json!({ "texts": texts }));
+    v.as_array()
+        .expect("a list")
+        .iter()
+        .map(|t| {
+            t.as_array()
+                .expect("samples")
+                .iter()
+                .map(|s| (s["name"].as_str().expect("name").to_owned(), s["labels"].clone(), s["value"].as_f64().expect("value")))
+                .collect()
+        })
+        .collect()
+}
+
+fn value(samples: &[(String, serde_json::Value, f64)], name: &str, labels: serde_json::Value) -> Option<f64> {
+    samples.iter().find(|(n, l, _)| n == name && *l == labels).map(|s| s.2)
+}
+
+/// Scrapes `addr` until `ready` holds of the parsed samples (at most 300 s), then once more
+/// 2 s later; returns both.
+fn two_scrapes(addr: &str, ready: impl Fn(&[(String, serde_json::Value, f64)]) -> bool) -> [Vec<(String, serde_json::Value, f64)>; 2] {
+    let start = std::time::Instant::now();
+    let first = loop {
+        if let Ok(s) = std::panic::catch_unwind(|| http_get(addr, "/metrics")) {
+            assert!(s.0.contains("200"), "{}", s.0);
+            let parsed = parse_exposition(&[s.1]).remove(0);
+            if ready(&parsed) {
+                break parsed;
+            }
+        }
+        assert!(start.elapsed().as_secs() < 300, "the metrics never showed an online run");
+        std::thread::sleep(std::time::Duration::from_millis(500));
+    };
+    std::thread::sleep(std::time::Duration::from_secs(2));
+    let second = parse_exposition(&[http_get(addr, "/metrics").1]).remove(0);
+    [first, second]
+}
+
+/// Counters never go down between two scrapes, and every sample is a finite number.
+fn check_counters(a: &[(String, serde_json::Value, f64)], b: &[(String, serde_json::Value, f64)]) {
+    for (name, labels, v) in a.iter().chain(b) {
+        assert!(v.is_finite(), "{name} {labels} = {v}");
+    }
+    for (name, labels, v) in a.iter().filter(|s| s.0.ends_with("_total")) {
+        let later = value(b, name, labels.clone()).unwrap_or_else(|| panic!("{name} {labels} went missing"));
+        assert!(later >= *v, "counter {name} {labels} went down: {v} → {later}");
+    }
+}
+
+/// `learner --metrics` in service mode, with a gRPC actor: scraped twice while it trains and
+/// parsed by prometheus_client, the endpoint shows the online phase, updates, the actor's kept
+/// rollouts, D_A and D_E, the critics' losses, mean Qs, the checkpoint's age and an evaluation;
+/// a second learner asked for the same metrics address fails naming it. SIGTERM ends the run.
+#[test]
+fn the_service_serves_prometheus_metrics_while_it_trains() {
+    use awet_tests::procs::{actor, free_port, learner};
+    let dir = tempfile::tempdir().expect("tempdir");
+    let metrics = format!("127.0.0.1:{}", free_port());
+    let run_dir = dir.path().join("run");
+    let root = repo_root();
+    let mut cmd = Command::new(bin("learner"));
+    cmd.current_dir(&root)
+        .args(["--config", "deploy/configs/pendulum.toml", "--listen", "127.0.0.1:0", "--metrics", &metrics, "--run-dir"])
+        .arg(&run_dir)
+        .args(["--set", "actors.local=0", "--set", "online.episodes=2000", "--set", "eval.every=2", "--set", "eval.episodes=2"])
+        .args(["--set", "offline.critic_steps=100", "--set", "offline.actor_steps=100", "--set", "checkpoint.every=2"]);
+    let l = awet_tests::procs::Proc::spawn("learner", cmd);
+    let url = format!("http://{}", awet_tests::procs::wait_for_address(&run_dir, &l, std::time::Duration::from_secs(120)));
+    let a = actor(0, &url, "grpc");
+    let [first, second] = two_scrapes(&metrics, |s| {
+        value(s, "awet_phase", serde_json::json!({"phase": "online"})) == Some(1.0)
+            && value(s, "awet_eval_episodes_kept", serde_json::json!({})).is_some_and(|v| v >= 2.0)
+            && value(s, "awet_checkpoint_age_seconds", serde_json::json!({})).is_some()
+    });
+    check_counters(&first, &second);
+    let one = |name: &str, labels: serde_json::Value| value(&second, name, labels.clone()).unwrap_or_else(|| panic!("no {name} {labels}"));
+    let kept = one("awet_episodes_total", serde_json::json!({"outcome": "kept"}));
+    assert!(kept >= 2.0);
+    assert!(one("awet_rollouts_total", serde_json::json!({"actor": "0", "outcome": "kept"})) >= 2.0);
+    assert!(one("awet_updates_total", serde_json::json!({})) >= 100.0, "one update per kept step");
+    assert!(one("awet_policy_version", serde_json::json!({})) >= 1.0);
+    assert_eq!(one("awet_agent_buffer_transitions", serde_json::json!({})) % 50.0, 0.0, "whole episodes of 50 steps");
+    assert!(one("awet_expert_buffer_transitions", serde_json::json!({})) > 0.0);
+    assert!(one("awet_critic_loss", serde_json::json!({"critic": "2"})) > 0.0);
+    one("awet_q_mean", serde_json::json!({"batch": "expert"}));
+    one("awet_advantage_weight", serde_json::json!({}));
+    one("awet_eval_success_rate", serde_json::json!({}));
+    assert_eq!(one("awet_phase", serde_json::json!({"phase": "pretrain-critic"})), 0.0);
+
+    // The address is taken: a second learner says which one and exits.
+    let out = Command::new(bin("learner"))
+        .current_dir(&root)
+        .args(["--config", "deploy/configs/pendulum.toml", "--listen", "127.0.0.1:0", "--metrics", &metrics, "--run-dir"])
+        .arg(dir.path().join("run2"))
+        .args(["--set", "actors.local=0"])
+        .output()
+        .expect("second learner");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains(&metrics), "a taken metrics address: {err}");
+    let bad = Command::new(bin("learner")).args(["--config", "deploy/configs/pendulum.toml", "--metrics", "localhost"]).output().expect("bad address");
+    assert_eq!(bad.status.code(), Some(64), "{}", String::from_utf8_lossy(&bad.stderr));
+
+    l.signal("TERM");
+    let (ok, log) = l.finish(std::time::Duration::from_secs(60));
+    assert!(ok, "the learner did not stop cleanly: {log}");
+    a.kill();
+}
+
+/// The single-process trainer serves the same endpoint: its online phase, kept episodes and
+/// updates, an evaluation; a requested stop ends the run.
+#[test]
+fn the_trainer_serves_prometheus_metrics_while_it_trains() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let root = repo_root();
+    let probe = Config::load(&root.join("deploy/configs/pendulum.toml"), &[]).expect("config");
+    let overrides: Vec<String> = ["online.episodes=2000", "eval.every=2", "eval.episodes=2", "offline.critic_steps=100", "offline.actor_steps=100"]
+        .iter()
+        .map(|s| s.to_string())
+        .chain([format!("demos.path=\"{}\"", root.join(&probe.demos.path).display())])
+        .collect();
+    let mut cfg = Config::load(&root.join("deploy/configs/pendulum.toml"), &overrides).expect("config");
+    let port = awet_tests::procs::free_port();
+    let metrics = format!("127.0.0.1:{port}");
+    cfg.service.metrics = Some(metrics.parse().expect("addr"));
+    let stop = awet_common::shutdown::Shutdown::new();
+    let (run, stop2) = (dir.path().join("run"), stop.clone());
+    let thread = std::thread::spawn(move || trainer::run(&cfg, &run, false, &stop2).map(|_| ()).map_err(|e| e.to_string()));
+    let [first, second] = two_scrapes(&metrics, |s| {
+        value(s, "awet_phase", serde_json::json!({"phase": "online"})) == Some(1.0)
+            && value(s, "awet_eval_episodes_kept", serde_json::json!({})).is_some_and(|v| v >= 2.0)
+    });
+    check_counters(&first, &second);
+    assert!(value(&second, "awet_episodes_total", serde_json::json!({"outcome": "kept"})).is_some_and(|v| v >= 2.0));
+    assert!(value(&second, "awet_updates_total", serde_json::json!({})).is_some_and(|v| v >= 100.0));
+    assert!(value(&second, "awet_updates_per_second", serde_json::json!({})).is_some_and(|v| v > 0.0));
+    stop.trigger();
+    let result = thread.join().expect("the trainer thread");
+    assert!(result.as_ref().is_err_and(|e| e.contains("stopped")), "{result:?}");
+}

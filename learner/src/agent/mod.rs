@@ -47,7 +47,7 @@ pub use threads::set_update_threads;
 use threads::{both, update_threads};
 
 /// What one update measured.
-#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
 pub struct UpdateMetrics {
     /// The loss each critic was trained on (DDPG has one critic: both entries are its loss).
     pub critic_loss: [f64; 2],

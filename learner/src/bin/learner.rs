@@ -1,5 +1,5 @@
 //! `learner --config FILE [--run-dir DIR] [--resume] [--listen ADDR] [--set key=value]...
-//! [--update-threads N] [--print-config]`: the single-process trainer (config `[actors] local = 1`) or the
+//! [--update-threads N] [--metrics ADDR] [--print-config]`: the single-process trainer (config `[actors] local = 1`) or the
 //! distributed service that actor processes join (`local = 0`). Thin: parse, load and validate
 //! the config, run, map the error to an exit code (64 for bad usage or config).
 
@@ -55,6 +55,10 @@ struct Cli {
     /// Require client certificates signed by this CA (mTLS; PEM).
     #[arg(long, requires = "tls_cert")]
     tls_client_ca: Option<PathBuf>,
+    /// Serve Prometheus metrics (text format, GET /metrics) on this address, e.g.
+    /// 127.0.0.1:9100 (port 0: a free one, logged). Anyone who reaches it can read them.
+    #[arg(long, value_name = "ADDR")]
+    metrics: Option<std::net::SocketAddr>,
     /// Print the config as resolved (file, overrides, defaults) and exit, without running.
     #[arg(long)]
     print_config: bool,
@@ -107,6 +111,7 @@ fn main() -> ExitCode {
     } else if cfg.mode() == LearnerMode::Service && !cfg.service.listen.ip().is_loopback() && cfg.service.token.0.is_some() {
         tracing::warn!("service.listen {} is not a loopback address and there is no TLS (--tls-cert, --tls-key): the token and the rollouts travel in clear text", cfg.service.listen);
     }
+    cfg.service.metrics = cli.metrics;
     if let Some(n) = cli.update_threads {
         awet_learner::agent::set_update_threads(n.into());
     }

@@ -385,6 +385,10 @@ pub struct ServiceConfig {
     /// --tls-key [--tls-client-ca]`); none: plain HTTP/2. Not part of the run's config.
     #[serde(skip)]
     pub tls: Option<awet_proto::tls::ServerFiles>,
+    /// Where the Prometheus endpoint listens (`learner --metrics ADDR`), in either mode; none:
+    /// not served. Not part of the run's config.
+    #[serde(skip)]
+    pub metrics: Option<SocketAddr>,
 }
 
 fn default_idle_warn_s() -> u64 {

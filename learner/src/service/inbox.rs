@@ -90,6 +90,10 @@ pub(super) struct Snapshot {
     /// Registration is open (the offline stage is over).
     pub(super) open: bool,
     pub(super) at: Instant,
+    /// The last update's metrics and when the newest checkpoint was taken (for the metrics
+    /// endpoint; not in the status reply).
+    pub(super) last: crate::agent::UpdateMetrics,
+    pub(super) checkpoint_at: Option<Instant>,
 }
 
 /// The receiving ends, for the owner.
@@ -260,6 +264,24 @@ impl Inbox {
             a.last_seen_seconds += since;
         }
         status
+    }
+
+    /// Records the learner's state into `exporter` now and at every change (at least once a
+    /// second), until the run is over.
+    pub(super) async fn feed_metrics(&self, exporter: crate::metrics::Exporter) {
+        let mut rx = self.snapshot.clone();
+        loop {
+            let snap = Arc::clone(&rx.borrow_and_update());
+            let age = snap.checkpoint_at.map(|t| t.elapsed().as_secs_f64());
+            exporter.record(&crate::metrics::Sample::from_status(&self.status(), &snap.last, age));
+            if snap.done {
+                return;
+            }
+            tokio::select! {
+                changed = rx.changed() => if changed.is_err() { return },
+                () = tokio::time::sleep(Duration::from_secs(1)) => {}
+            }
+        }
     }
 
     /// The run is over.

@@ -109,6 +109,7 @@ pub fn run(cfg: &Config, run_dir: &Path, resume: bool, shutdown: &Shutdown) -> R
         let c = resume::snapshot(cfg, out, &owner.st, agent, rng, &offline, looping, &waiting)?;
         tracing::debug!("checkpoint {index}: {:.1} ms of snapshot, {} evaluations in flight kept", 1e3 * t0.elapsed().as_secs_f64(), waiting.len());
         writer.submit(c, index);
+        owner.st.checkpoint_at = Some(Instant::now());
         Ok(())
     };
     if first_version == 0 {
@@ -302,12 +303,18 @@ impl Service {
         let st = State::new(cfg, obs_dim, act_dim, start);
         let replay = std::sync::Arc::new(Replay::new(&cfg.trust));
         let (broadcast, weights) = Broadcast::new(std::sync::Arc::clone(&replay));
-        let first = Snapshot { status: st.status(), done: false, open: false, at: Instant::now() };
+        let first = Snapshot { status: st.status(), done: false, open: false, at: Instant::now(), last: st.last, checkpoint_at: None };
         let (shm_tx, shm_rx) = std::sync::mpsc::channel();
         let (inbox, queues) = inbox::inbox(st.shape, QUEUED_ROLLOUTS, first, weights, cfg.service.shm.then_some(shm_tx), std::sync::Arc::clone(&replay));
         let owner = Owner::new(st, queues, runtime.handle().clone(), shutdown.clone());
         spawn_shm(cfg, &inbox, runtime.handle().clone(), bound, shm_rx)?;
         let server = Server::spawn(&runtime, cfg, &inbox, listener, bound)?;
+        if let Some(addr) = cfg.service.metrics {
+            let exporter = crate::metrics::Exporter::serve(addr, runtime.handle())?;
+            info!("metrics (Prometheus) on http://{}/metrics", exporter.addr);
+            let feed = inbox.clone();
+            runtime.spawn(async move { feed.feed_metrics(exporter).await });
+        }
         Ok((Service { inbox, bound, broadcast, server, runtime }, owner))
     }
 

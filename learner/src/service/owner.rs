@@ -46,7 +46,14 @@ impl Owner {
     /// Publishes the state's snapshot for the edges.
     pub(super) fn publish(&self) {
         self.queues.replay.keep_from(self.st.version_floor());
-        self.queues.snapshot.send_replace(Arc::new(Snapshot { status: self.st.status(), done: self.st.done, open: self.st.assignment.is_some(), at: Instant::now() }));
+        self.queues.snapshot.send_replace(Arc::new(Snapshot {
+            status: self.st.status(),
+            done: self.st.done,
+            open: self.st.assignment.is_some(),
+            at: Instant::now(),
+            last: self.st.last,
+            checkpoint_at: self.st.checkpoint_at,
+        }));
     }
 
     /// D_A, for inspection (the transport conformance tests read what was stored).
@@ -279,7 +286,7 @@ mod tests {
         // sent; senders waiting on a full queue are served in the same FIFO order (tokio's
         // bounded channel guarantees it).
         let replay = Arc::new(super::super::Replay::new(&cfg.trust));
-        let (edge, queues) = inbox(st.shape, 8, Snapshot { status: st.status(), done: false, open: false, at: Instant::now() }, weights_rx, None, replay);
+        let (edge, queues) = inbox(st.shape, 8, Snapshot { status: st.status(), done: false, open: false, at: Instant::now(), last: st.last, checkpoint_at: None }, weights_rx, None, replay);
         let mut owner = Owner::new(st, queues, rt.handle().clone(), Shutdown::new());
         let mut keys = Vec::new();
         for actor in [0, 1] {

@@ -157,6 +157,8 @@ pub(super) struct State {
     /// it does not have (stored or discarded before the crash; see `resume`).
     pub(super) lost_after_checkpoint: u64,
     pub(super) rate: VecDeque<(Instant, u64)>,
+    /// When the newest checkpoint was taken.
+    pub(super) checkpoint_at: Option<Instant>,
     pub(super) done: bool,
     /// A stop was requested (SIGINT, SIGTERM): the trainer loop ends at its next step.
     pub(super) stop_requested: bool,
@@ -194,6 +196,7 @@ impl State {
             envelope: None,
             lost_after_checkpoint: 0,
             rate: VecDeque::new(),
+            checkpoint_at: None,
             done: false,
             stop_requested: false,
         }
