@@ -29,6 +29,7 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
 use crate::args::ExperimentArgs;
+use crate::progress::Progress;
 use crate::{usage, Failure};
 
 #[derive(Debug, Deserialize)]
@@ -194,7 +195,7 @@ fn machine() -> String {
 }
 
 /// Runs one learner into `run_dir`; its log goes to `run_dir/learner.log`.
-fn execute(run: &Run, hash: &str, run_dir: &Path, update_threads: usize) -> anyhow::Result<Record> {
+fn execute(run: &Run, hash: &str, run_dir: &Path, update_threads: usize, progress: &Progress) -> anyhow::Result<Record> {
     // Not in the ledger, so what its directory holds is an unfinished try of this same run (the
     // plan was stopped): the learner resumes it from its newest checkpoint (or starts it over
     // where it has none). A try that finished but missed its ledger line is read as it is.
@@ -210,7 +211,7 @@ fn execute(run: &Run, hash: &str, run_dir: &Path, update_threads: usize) -> anyh
             return Err(anyhow!("its config resolves differently than when the plan started (a config file was edited meanwhile); run the plan again"));
         }
         if resume {
-            println!("resume {hash} {}: its directory holds an unfinished try", run.name);
+            progress.say(&format!("resume {hash} {}: its directory holds an unfinished try", run.name));
         }
         std::fs::create_dir_all(run_dir).with_context(|| format!("run directory {}", run_dir.display()))?;
         let log = std::fs::OpenOptions::new().create(true).append(true).open(run_dir.join("learner.log")).context("learner.log")?;
@@ -219,7 +220,17 @@ fn execute(run: &Run, hash: &str, run_dir: &Path, update_threads: usize) -> anyh
         if resume {
             cmd.arg("--resume");
         }
-        let exit = cmd.stdout(Stdio::null()).stderr(log).status().context("starting the learner")?;
+        let mut child = cmd.stdout(Stdio::null()).stderr(log).spawn().context("starting the learner")?;
+        let mut watch = progress.watch(&run.name, run_dir);
+        let exit = loop {
+            if let Some(exit) = child.try_wait().context("waiting for the learner")? {
+                break exit;
+            }
+            watch.poll(progress);
+            std::thread::sleep(std::time::Duration::from_secs(1));
+        };
+        watch.poll(progress);
+        watch.finish();
         if !exit.success() {
             return Err(anyhow!("the learner failed ({exit}); see {}", run_dir.join("learner.log").display()));
         }
@@ -304,6 +315,8 @@ pub fn run(a: ExperimentArgs) -> Result<(), Failure> {
     // has a core of its own to spare.
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let update_threads = (cores / a.jobs.min(total.max(1))).clamp(1, 2);
+    let progress = Progress::new();
+    let progress = &progress;
     let queue = Mutex::new(todo);
     let failures = Mutex::new(Vec::new());
     let finished_count = Mutex::new(0usize);
@@ -318,24 +331,24 @@ pub fn run(a: ExperimentArgs) -> Result<(), Failure> {
                     if finished(&a.ledger).is_ok_and(|done| done.contains(&hash)) {
                         let mut n = finished_count.lock().unwrap_or_else(|p| p.into_inner());
                         *n += 1;
-                        println!("[{n}/{total}] skip {hash} {}: in the ledger since the plan started", run.name);
+                        progress.say(&format!("[{n}/{total}] skip {hash} {}: in the ledger since the plan started", run.name));
                         continue;
                     }
-                    println!("start {hash} {}", run.name);
-                    let result = execute(&run, &hash, &run_dir, update_threads).and_then(|rec| append(&a.ledger, &rec).map(|()| rec));
+                    progress.say(&format!("start {hash} {}", run.name));
+                    let result = execute(&run, &hash, &run_dir, update_threads, progress).and_then(|rec| append(&a.ledger, &rec).map(|()| rec));
                     let mut n = finished_count.lock().unwrap_or_else(|p| p.into_inner());
                     *n += 1;
                     match result {
-                        Ok(rec) => println!(
+                        Ok(rec) => progress.say(&format!(
                             "[{n}/{total}] done {hash} {}: success {:.0}%, return {:.2}, {} episodes, {:.0} s",
                             rec.name,
                             100.0 * rec.success_rate,
                             rec.mean_return,
                             rec.episodes,
                             rec.wall_seconds
-                        ),
+                        )),
                         Err(e) => {
-                            println!("[{n}/{total}] FAILED {hash} {}: {e:#}", run.name);
+                            progress.say(&format!("[{n}/{total}] FAILED {hash} {}: {e:#}", run.name));
                             failures.lock().unwrap_or_else(|p| p.into_inner()).push(run.name.clone());
                         }
                     }

@@ -19,6 +19,7 @@ mod bench;
 mod commands;
 mod experiment;
 mod export;
+mod progress;
 mod report;
 mod status;
 

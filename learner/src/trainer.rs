@@ -120,7 +120,18 @@ pub fn run(cfg: &Config, run_dir: &Path, resume: bool, shutdown: &Shutdown) -> R
     let mut agent = Agent::new(cfg, obs_dim, act_dim);
     let mut d_a = AgentBuffer::new(obs_dim, act_dim, cfg.online.buffer_size);
     let t = cfg.online.episode_steps;
+    // On a terminal: a progress bar (the log prints above it); elsewhere the log's lines.
+    let bar = awet_common::cli::progress_bar(cfg.online.episodes as u64, "{msg} [{bar:30}] {pos}/{len} kept, {elapsed}, ETA {eta}");
+    if let Some(b) = &bar {
+        b.0.set_message(format!("{} seed {}: offline stage", cfg.task, cfg.seed));
+    }
     let (mut out, offline, mut p) = start(cfg, run_dir, resume, &mut agent, &mut rng, &mut d_a, shutdown)?;
+    let mut last_eval: Option<f64> = None;
+    if let Some(b) = &bar {
+        // A resumed run starts where it was; the ETA counts from here.
+        b.0.set_position(p.kept as u64);
+        b.0.reset_eta();
+    }
     let mut metrics = cfg.service.metrics.map(crate::metrics::Served::start).transpose()?;
     let writer = checkpoint::Writer::new(checkpoint::folder(run_dir));
     if p.attempt == 0 {
@@ -197,6 +208,7 @@ pub fn run(cfg: &Config, run_dir: &Path, resume: bool, shutdown: &Shutdown) -> R
             if let Some(m) = &mut metrics {
                 m.eval = Some((report.success_rate, kept as u64));
             }
+            last_eval = Some(report.success_rate);
             info!(
                 "episode {kept}/{} ({} discarded): eval success {:.0}%, return {:.2}, {:.0} s",
                 cfg.online.episodes,
@@ -215,7 +227,13 @@ pub fn run(cfg: &Config, run_dir: &Path, resume: bool, shutdown: &Shutdown) -> R
         if let Some(m) = &mut metrics {
             m.record(sample("online", &p, &agent, &d_a, &last, out.elapsed()));
         }
+        if let Some(b) = &bar {
+            let eval = last_eval.map_or(String::new(), |r| format!(", last eval {:.0}%", 100.0 * r));
+            b.0.set_message(format!("{} seed {}: online, {} discarded{eval}", cfg.task, cfg.seed, p.discarded));
+            b.0.set_position(p.kept as u64);
+        }
     }
+    drop(bar);
 
     let mut policy = agent.policy();
     out.save_policy(&policy, eval_env.spec())?;

@@ -13,19 +13,23 @@ fn experiment(args: &[&std::ffi::OsStr]) -> (bool, i32, String, String) {
     (out.status.success(), out.status.code().unwrap_or(-1), text(&out.stdout), text(&out.stderr))
 }
 
+/// A plan file in `dir`: one Pendulum setting `name` with a 10-step offline stage, 2-episode
+/// evaluations, the overrides `set` (TOML strings, comma-separated) and `seeds`.
+fn pendulum_plan(dir: &std::path::Path, name: &str, set: &str, seeds: &str) -> std::path::PathBuf {
+    let plan = dir.join("plan.toml");
+    let config = repo_root().join("deploy/configs/pendulum.toml");
+    let text = format!(
+        "[[setting]]\nname = \"{name}\"\nconfig = \"{}\"\nset = [{set}, \"offline.critic_steps=10\", \"offline.actor_steps=10\", \"eval.episodes=2\"]\nseeds = [{seeds}]\n",
+        config.display()
+    );
+    std::fs::write(&plan, text).expect("plan");
+    plan
+}
+
 #[test]
 fn a_plan_runs_once_and_resumes_from_its_ledger() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let plan = dir.path().join("plan.toml");
-    let config = repo_root().join("deploy/configs/pendulum.toml");
-    std::fs::write(
-        &plan,
-        format!(
-            "[[setting]]\nname = \"tiny\"\nconfig = \"{}\"\nset = [\"online.episodes=2\", \"offline.critic_steps=10\", \"offline.actor_steps=10\", \"eval.every=1\", \"eval.episodes=2\"]\nseeds = [0, 1]\n",
-            config.display()
-        ),
-    )
-    .expect("plan");
+    let plan = pendulum_plan(dir.path(), "tiny", "\"online.episodes=2\", \"eval.every=1\"", "0, 1");
     let (ledger, runs) = (dir.path().join("ledger.jsonl"), dir.path().join("runs"));
     let args = [plan.as_os_str(), "--ledger".as_ref(), ledger.as_os_str(), "--runs-dir".as_ref(), runs.as_os_str(), "--jobs".as_ref(), "2".as_ref()];
     let mut with_plan = vec!["--plan".as_ref()];
@@ -45,6 +49,10 @@ fn a_plan_runs_once_and_resumes_from_its_ledger() {
     let rev = commit.strip_suffix("+dirty").unwrap_or(commit);
     assert!(commit == "unknown" || (rev.len() == 12 && rev.chars().all(|c| c.is_ascii_hexdigit())), "{version:?}");
     assert!(out.contains(&format!("commit {commit}")), "{out}");
+    // Not on a terminal: a plain progress line per evaluation, the final one at the budget.
+    for seed in [0, 1] {
+        assert!(out.contains(&format!("  tiny/seed{seed}: online, 2/2 kept, last eval ")), "{out}");
+    }
     for r in &records {
         assert_eq!(r["commit"], commit, "{r}");
         assert_eq!(r["episodes"], 2, "{r}");
@@ -205,4 +213,43 @@ fn a_config_edited_while_its_plan_runs_is_not_run_under_the_old_hash() {
         let hash: String = sha2::Sha256::digest(&ran).iter().take(8).map(|b| format!("{b:02x}")).collect();
         assert_eq!(r["hash"].as_str(), Some(hash.as_str()), "{r}");
     }
+}
+
+/// On a terminal (a pseudo-terminal from util-linux's `script`), `awet experiment` draws a bar
+/// per run in flight (name, phase, kept episodes of the budget, ETA) and still prints the plan's
+/// lines.
+#[test]
+fn a_plan_on_a_terminal_draws_a_bar_per_run() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let plan = pendulum_plan(dir.path(), "bar", "\"online.episodes=6\", \"eval.every=2\"", "0");
+    let awet = bin("awet");
+    let cmd = format!(
+        "{} experiment --plan {} --ledger {} --runs-dir {}",
+        awet.display(),
+        plan.display(),
+        dir.path().join("ledger.jsonl").display(),
+        dir.path().join("runs").display()
+    );
+    let out = Command::new("script").args(["-qec", &cmd, "/dev/null"]).current_dir(repo_root()).output().expect("util-linux script");
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}");
+    assert!(text.contains("bar/seed0 online") && text.contains("/6 kept, ETA"), "no progress bar in {text:?}");
+    assert!(text.contains("[1/1] done"), "{text:?}");
+}
+
+/// The single-process learner on a terminal: a bar with the phase, the kept episodes, the last
+/// evaluation and an ETA, the log's lines above it.
+#[test]
+fn the_trainer_on_a_terminal_draws_a_progress_bar() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let cmd = format!(
+        "{} --config deploy/configs/pendulum.toml --run-dir {} --set online.episodes=6 --set offline.critic_steps=10 --set offline.actor_steps=10 --set eval.every=2 --set eval.episodes=2",
+        bin("learner").display(),
+        dir.path().join("run").display()
+    );
+    let out = Command::new("script").args(["-qec", &cmd, "/dev/null"]).current_dir(repo_root()).output().expect("util-linux script");
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}");
+    assert!(text.contains("pendulum seed 0: online, 0 discarded, last eval ") && text.contains("/6 kept, "), "no progress bar in {text:?}");
+    assert!(text.contains("done: 6 episodes kept"), "the log's last line: {text:?}");
 }
