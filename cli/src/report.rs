@@ -24,6 +24,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::{anyhow, Context};
+use awet_common::plot::{self, Panel, Series};
 
 use crate::args::ReportArgs;
 use crate::experiment::{read_ledger, Record};
@@ -286,8 +287,6 @@ fn curve(run_dir: &str) -> Option<Vec<(u64, f64)>> {
     Some(points)
 }
 
-const COLORS: [&str; 8] = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf"];
-
 /// One task's learning curves as SVG: mean success over seeds against kept episodes, with a
 /// band of ± one standard deviation, at the evaluations every seed of a setting has.
 fn plot(task: &str, groups: &[&Group<'_>]) -> Option<String> {
@@ -298,55 +297,23 @@ fn plot(task: &str, groups: &[&Group<'_>]) -> Option<String> {
             continue;
         }
         let xs: Vec<u64> = curves[0].iter().map(|p| p.0).filter(|x| curves.iter().all(|c| c.iter().any(|p| p.0 == *x))).collect();
-        let pts: Vec<(u64, f64, f64)> = xs
+        let points: Vec<(f64, f64, f64)> = xs
             .iter()
             .map(|&x| {
                 let v: Vec<f64> = curves.iter().filter_map(|c| c.iter().find(|p| p.0 == x).map(|p| p.1)).collect();
                 let (m, s) = mean_std(&v);
-                (x, m, s)
+                (x as f64, m, s)
             })
             .collect();
-        if !pts.is_empty() {
-            series.push((format!("{} — {} ({} seeds)", g.setting, g.label(), g.runs.len()), pts));
+        if !points.is_empty() {
+            series.push(Series { name: format!("{} — {} ({} seeds)", g.setting, g.label(), g.runs.len()), points });
         }
     }
     if series.is_empty() {
         return None;
     }
-    let (w, h, left, right, top) = (760.0, 420.0, 60.0, 20.0, 30.0);
-    let height = h + 18.0 * series.len() as f64;
-    let x_max = series.iter().flat_map(|(_, p)| p.iter().map(|q| q.0)).max().unwrap_or(1).max(1) as f64;
-    let px = |x: f64| left + (w - left - right) * x / x_max;
-    let py = |y: f64| top + (h - top - 50.0) * (1.0 - y.clamp(0.0, 100.0) / 100.0);
-    let mut s = String::new();
-    let _ = writeln!(s, r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{height}" font-family="sans-serif" font-size="12">"#);
-    let _ = writeln!(s, r#"<rect width="100%" height="100%" fill="white"/>"#);
-    let _ = writeln!(s, r#"<text x="{}" y="18" text-anchor="middle" font-size="14">{task}: success (§7, 100 test episodes) against kept episodes, mean ± std over seeds</text>"#, w / 2.0);
-    for k in 0..=5 {
-        let y = 20.0 * k as f64;
-        let _ = writeln!(s, r##"<line x1="{left}" x2="{0}" y1="{1}" y2="{1}" stroke="#ddd"/><text x="{2}" y="{3}" text-anchor="end">{y:.0}%</text>"##, w - right, py(y), left - 6.0, py(y) + 4.0);
-    }
-    for k in 0..=4 {
-        let x = x_max * k as f64 / 4.0;
-        let _ = writeln!(s, r#"<text x="{}" y="{}" text-anchor="middle">{x:.0}</text>"#, px(x), py(0.0) + 16.0);
-    }
-    let _ = writeln!(s, r#"<text x="{}" y="{}" text-anchor="middle">kept episodes</text>"#, (left + w - right) / 2.0, py(0.0) + 32.0);
-    for (i, (name, pts)) in series.iter().enumerate() {
-        let c = COLORS[i % COLORS.len()];
-        let upper: Vec<String> = pts.iter().map(|p| format!("{:.1},{:.1}", px(p.0 as f64), py(p.1 + p.2))).collect();
-        let lower: Vec<String> = pts.iter().rev().map(|p| format!("{:.1},{:.1}", px(p.0 as f64), py(p.1 - p.2))).collect();
-        let _ = writeln!(s, r#"<polygon points="{} {}" fill="{c}" fill-opacity="0.15" stroke="none"/>"#, upper.join(" "), lower.join(" "));
-        let line: Vec<String> = pts.iter().map(|p| format!("{:.1},{:.1}", px(p.0 as f64), py(p.1))).collect();
-        let _ = writeln!(s, r#"<polyline points="{}" fill="none" stroke="{c}" stroke-width="2"/>"#, line.join(" "));
-        let ly = h + 18.0 * i as f64 + 12.0;
-        let _ = writeln!(s, r#"<rect x="{left}" y="{}" width="14" height="4" fill="{c}"/><text x="{}" y="{ly}">{}</text>"#, ly - 6.0, left + 20.0, xml_escape(name));
-    }
-    s.push_str("</svg>\n");
-    Some(s)
-}
-
-fn xml_escape(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
+    let title = format!("{task}: success (§7, 100 test episodes) against kept episodes, mean ± std over seeds");
+    plot::svg(&[Panel { title, unit: "%".into(), y_range: Some((0.0, 100.0)), series }], "kept episodes")
 }
 
 /// The distinct values, sorted, joined by "; " ("none" when there are none).

@@ -12,6 +12,7 @@
 //! - [`dtw`]: dynamic time warping, the similarity threshold and the half-episode check.
 //! - [`mlp`]: a trained policy as plain weights: forward pass and file.
 //! - [`export`]: a trained policy as ONNX and as safetensors, for use elsewhere.
+//! - [`plot`]: learning curves as SVG (`awet report`, each run's `curves.svg`).
 //! - [`protocol`]: the actor–learner messages (assignment, rollout, weights, status) both sides
 //!   use; the wire formats convert to them at the edge.
 //! - [`rollout`]: one training episode with exploration noise and the half-episode ET check.
@@ -27,6 +28,7 @@ pub mod experts;
 pub mod export;
 pub mod mlp;
 pub mod npy;
+pub mod plot;
 pub mod policy;
 pub mod protocol;
 pub mod replay;

@@ -1,5 +1,5 @@
 //! The run directory both learners write: `config.toml`, `metrics.jsonl`, `eval.jsonl`,
-//! `policy.npz` (with `policy.onnx` beside it) and `report.json`.
+//! `policy.npz` (with `policy.onnx` beside it), `report.json` and `curves.svg`.
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -16,8 +16,8 @@ use crate::error::TrainError;
 use crate::report::Report;
 
 /// The files a run writes into its directory; one of them there means the directory holds a run.
-pub const RUN_FILES: [&str; 7] =
-    ["config.toml", "metrics.jsonl", "eval.jsonl", "policy.npz", "policy.onnx", "report.json", "status.json"];
+pub const RUN_FILES: [&str; 8] =
+    ["config.toml", "metrics.jsonl", "eval.jsonl", "policy.npz", "policy.onnx", "report.json", "curves.svg", "status.json"];
 
 /// One line of `eval.jsonl`.
 #[derive(Debug, Serialize)]
@@ -213,6 +213,17 @@ impl RunDir {
         std::fs::write(self.path.join("policy.onnx"), onnx).map_err(io_error(&self.path))
     }
 
+    /// Draws `curves.svg` (success and return against kept episodes) from `eval.jsonl`.
+    fn write_curves(&mut self, report: &Report) -> Result<(), TrainError> {
+        self.evals.flush().map_err(io_error(&self.path))?;
+        let evals = std::fs::read_to_string(self.path.join("eval.jsonl")).map_err(io_error(&self.path))?;
+        let title = format!("{} seed {} ({})", report.task, report.seed, if report.awet { "AWET" } else { "base" });
+        match awet_common::plot::run_curves(&evals, &title) {
+            Some(svg) => std::fs::write(self.path.join("curves.svg"), svg).map_err(io_error(&self.path)),
+            None => Ok(()),
+        }
+    }
+
     /// Completes `report` with the wall time and the first episode at 95%, and writes it as
     /// `report.json`.
     pub fn finish(&mut self, report: Report) -> Result<Report, TrainError> {
@@ -220,6 +231,7 @@ impl RunDir {
         let (best_success_rate, best_at_episode) = self.best.map_or((None, None), |(s, e)| (Some(s), Some(e)));
         let report = Report { wall_seconds: self.elapsed(), first_episode_at_95: self.first_at_95, best_success_rate, best_at_episode, ..report };
         std::fs::write(self.path.join("report.json"), serde_json::to_string_pretty(&report).unwrap_or_default()).map_err(io_error(&self.path))?;
+        self.write_curves(&report)?;
         Ok(report)
     }
 }

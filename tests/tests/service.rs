@@ -73,7 +73,9 @@ fn check_run(run_dir: &Path, budget: u64, summaries: &[Value]) -> Value {
     assert!(u(&status, "policy_version") >= budget, "a new policy at least every kept episode: {status}");
     let lines = std::fs::read_to_string(run_dir.join("metrics.jsonl")).expect("metrics");
     assert_eq!(lines.lines().count() as u64, budget, "one metrics line per kept episode");
-    assert!(run_dir.join("policy.npz").exists());
+    for f in ["policy.npz", "policy.onnx", "curves.svg"] {
+        assert!(run_dir.join(f).exists(), "{f} missing");
+    }
     // The learning curve: after the offline stage (every run here has demonstrations), the
     // periodic evaluations in order, the final one at the budget.
     let evals = std::fs::read_to_string(run_dir.join("eval.jsonl")).expect("eval.jsonl");

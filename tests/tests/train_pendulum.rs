@@ -22,8 +22,16 @@ fn awet_learns_pendulum_in_50_episodes() {
     let run = dir.path().join("run");
     let report = trainer::run(&cfg, &run, false, &awet_common::shutdown::Shutdown::new()).expect("training run");
     assert!(demos.exists(), "the missing demos were recorded");
-    for f in ["config.toml", "metrics.jsonl", "eval.jsonl", "policy.npz", "report.json"] {
+    for f in ["config.toml", "metrics.jsonl", "eval.jsonl", "policy.npz", "policy.onnx", "report.json", "curves.svg"] {
         assert!(run.join(f).exists(), "{f} missing");
+    }
+    // The run's curves: success and return, one line each, a point per evaluation (after the
+    // offline stage, at 25, at 50).
+    let svg = std::fs::read_to_string(run.join("curves.svg")).expect("curves.svg");
+    let lines: Vec<&str> = svg.lines().filter(|l| l.starts_with("<polyline")).collect();
+    assert_eq!(lines.len(), 2, "{svg}");
+    for l in lines {
+        assert_eq!(l.split("points=\"").nth(1).and_then(|p| p.split('"').next()).map(|p| p.split(' ').count()), Some(3), "{l}");
     }
     assert_eq!(report.episodes, 50);
     assert!(report.success_rate >= 0.8, "success {} after 50 episodes", report.success_rate);
