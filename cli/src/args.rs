@@ -133,6 +133,46 @@ pub enum DemosCommand {
     Record(RecordArgs),
     /// Validate a demonstration file and print what it holds.
     Check(CheckArgs),
+    /// Write a demonstration file as a Minari dataset (Minari 0.5's arrow storage, which
+    /// `minari.load_dataset` reads with MINARI_DATASETS_PATH=OUT).
+    Export(DemosExportArgs),
+    /// Read a Minari dataset (arrow storage, float32 or float64) into a demonstration file,
+    /// checking it against the task's spaces.
+    Import(DemosImportArgs),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum DemosFormat {
+    Minari,
+}
+
+#[derive(Debug, Args)]
+pub struct DemosExportArgs {
+    /// The demonstration file (.npz, as `awet demos record` writes).
+    #[arg(long)]
+    pub demos: PathBuf,
+    /// minari (the only one for now).
+    #[arg(long, value_enum)]
+    pub format: DemosFormat,
+    /// The datasets root (what MINARI_DATASETS_PATH names); the dataset goes under it.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The dataset's id (NAMESPACE/NAME-vN); default awet/TASK/expert-v0.
+    #[arg(long)]
+    pub dataset_id: Option<String>,
+}
+
+#[derive(Debug, Args)]
+pub struct DemosImportArgs {
+    /// The dataset's folder (holding data/) or its data/ folder.
+    #[arg(long)]
+    pub minari: PathBuf,
+    /// Task: pendulum, reacher or pusher.
+    #[arg(long)]
+    pub task: TaskName,
+    /// The demonstration file to write (.npz); an existing file is not overwritten.
+    #[arg(long)]
+    pub out: PathBuf,
 }
 
 #[derive(Debug, Args)]

@@ -2,8 +2,8 @@
 //!
 //! - `awet env replay`: replays an exact state and actions, one JSON line per step.
 //! - `awet eval`: the paper's evaluation protocol for a policy.
-//! - `awet demos record | check`: records demonstration files with the scripted expert, or
-//!   validates one.
+//! - `awet demos record | check | export | import`: records demonstration files with the
+//!   scripted expert, validates one, or converts one to and from a Minari dataset.
 //! - `awet status`: a running learner's status over gRPC.
 //! - `awet experiment`, `awet report`: resumable plans of training runs into a ledger, and the
 //!   ledger as tables and plots.
@@ -19,6 +19,7 @@ mod bench;
 mod commands;
 mod experiment;
 mod export;
+mod minari;
 mod progress;
 mod report;
 mod status;
@@ -41,6 +42,8 @@ fn main() -> ExitCode {
         Command::Report(a) => report::run(a),
         Command::Demos { command: DemosCommand::Record(a) } => commands::record(a),
         Command::Demos { command: DemosCommand::Check(a) } => commands::check(a),
+        Command::Demos { command: DemosCommand::Export(a) } => minari::export_cmd(a),
+        Command::Demos { command: DemosCommand::Import(a) } => minari::import_cmd(a),
         Command::Status(a) => status::status(a),
         Command::Export(a) => export::export(a),
         Command::Act(a) => export::act(a),

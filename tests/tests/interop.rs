@@ -320,3 +320,160 @@ fn the_trainer_serves_prometheus_metrics_while_it_trains() {
     let result = thread.join().expect("the trainer thread");
     assert!(result.as_ref().is_err_and(|e| e.contains("stopped")), "{result:?}");
 }
+
+fn minari_peer(request: serde_json::Value) -> serde_json::Value {
+    python_json("tests/python/minari_peer.py", &request)
+}
+
+/// Our demonstrations as a Minari dataset, read by `minari.load_dataset`: the same episodes,
+/// steps, observations (the last next observation closing each episode), actions in the
+/// environment's units, rewards; Gymnasium's spaces; the environment recovered from it.
+#[test]
+fn our_demonstrations_export_to_a_minari_dataset_minari_reads() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let s = |p: &Path| p.display().to_string();
+    let (demos, root) = (dir.path().join("reacher.npz"), dir.path().join("minari"));
+    ok(&["demos", "record", "--task", "reacher", "--episodes", "6", "--out", &s(&demos)]);
+    ok(&["demos", "export", "--demos", &s(&demos), "--format", "minari", "--out", &s(&root)]);
+    let v = minari_peer(serde_json::json!({"op": "compare", "root": s(&root), "dataset_id": "awet/reacher/expert-v0", "demos": s(&demos), "low": [-1.0, -1.0], "high": [1.0, 1.0]}));
+    assert_eq!((v["episodes"].as_u64(), v["steps"].as_u64()), (Some(6), Some(300)), "{v}");
+    for (k, tol) in [("observations", 0.0), ("next_observations", 0.0), ("rewards", 0.0), ("actions", 1e-7)] {
+        let d = v["diffs"][k].as_f64().expect(k);
+        assert!(d <= tol, "{k} differs by {d}: {v}");
+    }
+    assert_eq!(v["env"], "Reacher-v5", "{v}");
+    assert_eq!(v["action_space"], "Box(-1.0, 1.0, (2,), float32)", "{v}");
+    assert_eq!(v["truncated_last"], true, "{v}");
+    // A second export to the same id is refused, and the first is left as it was.
+    let out = awet(&["demos", "export", "--demos", &s(&demos), "--format", "minari", "--out", &s(&root)]);
+    assert_eq!(out.status.code(), Some(64), "{}", String::from_utf8_lossy(&out.stderr));
+}
+
+/// Datasets made by Minari's own DataCollector (Reacher-v5: float64 observations; Pendulum-v1:
+/// float32) import into demonstration files with the same values, and the learner trains on the
+/// imported Reacher file.
+#[test]
+fn minari_datasets_import_and_train() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let s = |p: &Path| p.display().to_string();
+    let root = dir.path().join("minari");
+    for (env, task, id, low, high) in [("Reacher-v5", "reacher", "test/reacher/random-v0", -1.0, 1.0), ("Pendulum-v1", "pendulum", "test/pendulum/random-v0", -2.0, 2.0)] {
+        let made = minari_peer(serde_json::json!({"op": "make", "root": s(&root), "env": env, "dataset_id": id, "episodes": 5, "seed": 3}));
+        assert_eq!(made["episodes"], 5, "{made}");
+        let out = dir.path().join(format!("{task}.npz"));
+        ok(&["demos", "import", "--minari", &s(&root.join(id)), "--task", task, "--out", &s(&out)]);
+        let act = vec![low; if task == "reacher" { 2 } else { 1 }];
+        let hi = vec![high; act.len()];
+        let v = minari_peer(serde_json::json!({"op": "compare", "root": s(&root), "dataset_id": id, "demos": s(&out), "low": act, "high": hi}));
+        for k in ["observations", "next_observations", "rewards", "actions"] {
+            let d = v["diffs"][k].as_f64().expect(k);
+            assert!(d <= 1e-6, "{task}: {k} differs by {d}: {v}");
+        }
+        assert_eq!(v["steps"], 250, "{v}");
+    }
+    let imported = dir.path().join("reacher.npz");
+    let run = short_run(dir.path(), "deploy/configs/reacher.toml", &[&format!("demos.path=\"{}\"", imported.display()), "demos.count=5"]);
+    let report = awet_tests::procs::read_json(&run.join("report.json"));
+    assert_eq!(report["episodes"], 2, "{report}");
+}
+
+/// Broken or hostile datasets are refused with exit 64, naming what is wrong, and write
+/// nothing: another task's spaces, action bounds that are not the task's, an hdf5 dataset, a
+/// truncated Arrow file, a NaN observation, a positive reward; and an existing --out.
+#[test]
+fn bad_minari_datasets_are_refused() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let s = |p: &Path| p.display().to_string();
+    let (demos, root) = (dir.path().join("reacher.npz"), dir.path().join("minari"));
+    ok(&["demos", "record", "--task", "reacher", "--episodes", "3", "--out", &s(&demos)]);
+    let fresh = |name: &str| -> PathBuf {
+        let id = format!("t/{name}-v0");
+        ok(&["demos", "export", "--demos", &s(&demos), "--format", "minari", "--out", &s(&root), "--dataset-id", &id]);
+        root.join(id)
+    };
+    let out = dir.path().join("out.npz");
+    let refused = |dataset: &Path, task: &str, needle: &str| {
+        let o = awet(&["demos", "import", "--minari", &s(dataset), "--task", task, "--out", &s(&out)]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(64), "{err}");
+        assert!(err.contains(needle), "'{err}' does not say {needle}");
+        assert!(!out.exists(), "nothing is written for a refused dataset");
+    };
+    refused(&fresh("other"), "pendulum", "observation space has 10 dimensions");
+    let edit = |d: &Path, from: &str, to: &str| {
+        let m = d.join("data/metadata.json");
+        let text = std::fs::read_to_string(&m).expect("metadata");
+        assert!(text.contains(from), "{from} not in {text}");
+        std::fs::write(&m, text.replacen(from, to, 1)).expect("write");
+    };
+    let bounds = fresh("bounds");
+    edit(&bounds, r#"\"low\": [-1.0, -1.0]"#, r#"\"low\": [-3.0, -1.0]"#);
+    refused(&bounds, "reacher", "action space spans");
+    let h5 = fresh("hdf5");
+    edit(&h5, r#""data_format": "arrow""#, r#""data_format": "hdf5""#);
+    refused(&h5, "reacher", "hdf5");
+    let cut = fresh("cut");
+    let part = cut.join("data/1/part-0.arrow");
+    let bytes = std::fs::read(&part).expect("part");
+    std::fs::write(&part, &bytes[..bytes.len() / 2]).expect("cut");
+    refused(&cut, "reacher", "episode 1");
+    // A NaN and a positive reward, written through pyarrow-compatible files of our own export:
+    // the values are patched in the IPC body (little-endian f64 of the first observation's
+    // first value, found by its bytes).
+    let patch = |name: &str, find: f64, put: f64| -> PathBuf {
+        let d = fresh(name);
+        let part = d.join("data/0/part-0.arrow");
+        let mut bytes = std::fs::read(&part).expect("part");
+        let needle = find.to_le_bytes();
+        let at = bytes.windows(8).position(|w| w == needle).unwrap_or_else(|| panic!("{find} not in the file"));
+        bytes[at..at + 8].copy_from_slice(&put.to_le_bytes());
+        std::fs::write(&part, bytes).expect("patch");
+        d
+    };
+    let set = awet_common::demos::DemoSet::load(&demos, None).expect("demos");
+    refused(&patch("nan", set.observations[0], f64::NAN), "reacher", "non-finite");
+    refused(&patch("reward", set.rewards[0], 0.5), "reacher", "reward 0.5");
+    std::fs::write(&out, b"keep me").expect("write");
+    let o = awet(&["demos", "import", "--minari", &s(&fresh("exists")), "--task", "reacher", "--out", &s(&out)]);
+    assert_eq!(o.status.code(), Some(64));
+    assert_eq!(std::fs::read(&out).expect("out"), b"keep me", "an existing --out is left alone");
+}
+
+/// README's "Bring your demonstrations" block, line by line as written, from a copy of the
+/// repository's layout (the configs, `demos/reacher.npz` recorded first), with the test venv's
+/// python and the built `awet` and `learner` first on PATH; the learner line gets a shortened
+/// run appended (`--set online.episodes=2 …`).
+#[test]
+fn the_readme_minari_block_runs_as_written() {
+    let readme = std::fs::read_to_string(repo_root().join("README.md")).expect("README.md");
+    let section = readme.split("## Bring your demonstrations").nth(1).expect("the README section");
+    let block = section.split("```sh\n").nth(1).and_then(|s| s.split("```").next()).expect("its sh block");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let work = dir.path();
+    std::fs::create_dir_all(work.join("deploy")).expect("mkdir");
+    let status = Command::new("cp").arg("-r").arg(repo_root().join("deploy/configs")).arg(work.join("deploy/")).status().expect("cp");
+    assert!(status.success());
+    let demos = work.join("demos/reacher.npz");
+    std::fs::create_dir_all(work.join("demos")).expect("mkdir");
+    ok(&["demos", "record", "--task", "reacher", "--episodes", "10", "--out", &demos.display().to_string()]);
+    let python = awet_tests::test_python();
+    let path = format!(
+        "{}:{}:{}",
+        bin("awet").parent().expect("bin dir").display(),
+        python.parent().expect("venv bin").display(),
+        std::env::var("PATH").unwrap_or_default()
+    );
+    for line in block.lines().filter(|l| !l.trim().is_empty()) {
+        let line = if line.starts_with("learner ") {
+            format!("{line} --set online.episodes=2 --set offline.critic_steps=50 --set offline.actor_steps=50 --set eval.episodes=2 --set eval.every=2 --set demos.count=10")
+        } else {
+            line.to_owned()
+        };
+        let out = Command::new("bash").args(["-c", &line]).current_dir(work).env("PATH", &path).output().expect("bash");
+        assert!(out.status.success(), "`{line}` failed: {}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+        if line.contains("load_dataset") {
+            assert_eq!(String::from_utf8_lossy(&out.stdout).trim(), "10", "the dataset's episodes");
+        }
+    }
+    assert!(work.join("runs/mine/report.json").exists(), "the learner ran on the imported file");
+}
