@@ -167,7 +167,7 @@ pub struct DemosImportArgs {
     /// The dataset's folder (holding data/) or its data/ folder.
     #[arg(long)]
     pub minari: PathBuf,
-    /// Task: pendulum, reacher or pusher.
+    /// Task: pendulum, reacher, pusher or fetch_reach.
     #[arg(long)]
     pub task: TaskName,
     /// The demonstration file to write (.npz); an existing file is not overwritten.

@@ -10,8 +10,9 @@
 //! `truncations` (the last row padding). Each namespace folder holds `namespace_metadata.json`.
 //!
 //! Our demonstrations store normalized actions; the dataset holds them in the task's units (as
-//! the Gymnasium environment takes them). Box spaces only: FetchReach's observation is a Dict
-//! in Gymnasium and is refused for now.
+//! the Gymnasium environment takes them). FetchReach's observation is Gymnasium's Dict
+//! (`observation`, `achieved_goal`, `desired_goal`), stored as a struct of fixed-size lists as
+//! Minari does; ours is `observation` then `desired_goal`.
 
 use std::fs::File;
 use std::path::{Path, PathBuf};
@@ -96,8 +97,31 @@ fn spaces(spec: &EnvSpec) -> anyhow::Result<(BoxSpace, BoxSpace, Option<&'static
         // Our Pusher runs Gymnasium's Pusher-v5 on our model file (spec §6): `gym.make("Pusher-v5")`
         // alone would be another model, so no env spec is written.
         TaskName::Pusher => (BoxSpace { dtype: "float64", low: vec![f64::NEG_INFINITY; n], high: vec![f64::INFINITY; n] }, act, None),
-        TaskName::FetchReach => bail!("fetch_reach: Gymnasium's FetchReach observation is a Dict space, which the Minari export and import do not handle yet"),
+        TaskName::FetchReach => (
+            BoxSpace { dtype: "float64", low: vec![f64::NEG_INFINITY; n], high: vec![f64::INFINITY; n] },
+            act,
+            Some(r#"{"id": "FetchReachDense-v4", "entry_point": "gymnasium_robotics.envs.fetch.reach:MujocoFetchReachEnv", "reward_threshold": null, "nondeterministic": false, "max_episode_steps": 50, "order_enforce": true, "disable_env_checker": false, "kwargs": {"reward_type": "dense"}, "additional_wrappers": [], "vector_entry_point": null}"#),
+        ),
     })
+}
+
+/// FetchReach's observation in Gymnasium is a Dict: `observation` (our first 10 values),
+/// `achieved_goal` (the gripper's position, the observation's first 3) and `desired_goal` (our
+/// last 3). `Some((observation, goal))` sizes for it.
+fn goal_layout(task: TaskName) -> Option<(usize, usize)> {
+    (task == TaskName::FetchReach).then_some((10, 3))
+}
+
+/// The Dict space of FetchReach's observation, as Minari serializes it.
+fn goal_space_json(obs: usize, goal: usize) -> String {
+    let b = |n: usize| BoxSpace { dtype: "float64", low: vec![f64::NEG_INFINITY; n], high: vec![f64::INFINITY; n] }.json();
+    format!(r#"{{"type": "Dict", "subspaces": {{"achieved_goal": {}, "desired_goal": {}, "observation": {}}}}}"#, b(goal), b(goal), b(obs))
+}
+
+/// The three fields of the goal Dict, as Arrow fields.
+fn goal_fields(obs: usize, goal: usize) -> arrow_schema::Fields {
+    let f = |name: &str, n: usize| Field::new(name, DataType::FixedSizeList(item("float64"), n as i32), true);
+    vec![f("observation", obs), f("achieved_goal", goal), f("desired_goal", goal)].into()
 }
 
 fn item(dtype: &str) -> Arc<Field> {
@@ -112,6 +136,14 @@ fn list_column(values: &[f64], width: usize, dtype: &str) -> anyhow::Result<Arra
         Arc::new(Float64Array::from(values.to_vec()))
     };
     Ok(Arc::new(FixedSizeListArray::try_new(item(dtype), width as i32, inner, None)?))
+}
+
+/// The observations column: fixed-size lists, or FetchReach's Dict as a struct of them.
+fn observation_column(obs: &[f64], width: usize, dtype: &str, goal: Option<(usize, usize)>) -> anyhow::Result<ArrayRef> {
+    let Some((m, g)) = goal else { return list_column(obs, width, dtype) };
+    let part = |from: usize, n: usize| -> Vec<f64> { obs.chunks(width).flat_map(|row| row[from..from + n].iter().copied()).collect() };
+    let columns = vec![list_column(&part(0, m), m, "float64")?, list_column(&part(0, g), g, "float64")?, list_column(&part(m, g), g, "float64")?];
+    Ok(Arc::new(arrow_array::StructArray::try_new(goal_fields(m, g), columns, None)?))
 }
 
 /// Writes `set` as the dataset `dataset_id` under the datasets root `root`; returns its folder.
@@ -134,7 +166,10 @@ pub fn export(set: &DemoSet, spec: &EnvSpec, root: &Path, dataset_id: &str) -> a
     }
     let (o, a) = (set.obs_dim, set.act_dim);
     let schema = Arc::new(Schema::new(vec![
-        Field::new("observations", DataType::FixedSizeList(item(obs_space.dtype), o as i32), true),
+        match goal_layout(spec.task) {
+            Some((m, g)) => Field::new("observations", DataType::Struct(goal_fields(m, g)), true),
+            None => Field::new("observations", DataType::FixedSizeList(item(obs_space.dtype), o as i32), true),
+        },
         Field::new("actions", DataType::FixedSizeList(item(act_space.dtype), a as i32), true),
         Field::new("rewards", DataType::Float64, true),
         Field::new("terminations", DataType::Boolean, true),
@@ -159,7 +194,7 @@ pub fn export(set: &DemoSet, spec: &EnvSpec, root: &Path, dataset_id: &str) -> a
         let batch = RecordBatch::try_new(
             Arc::clone(&schema),
             vec![
-                list_column(&obs, o, obs_space.dtype)?,
+                observation_column(&obs, o, obs_space.dtype, goal_layout(spec.task))?,
                 list_column(&act, a, act_space.dtype)?,
                 Arc::new(Float64Array::from(rewards)),
                 Arc::new(flags(&set.terminations)),
@@ -190,7 +225,10 @@ pub fn export(set: &DemoSet, spec: &EnvSpec, root: &Path, dataset_id: &str) -> a
         r#"{{"total_episodes": {}, "total_steps": {}, "data_format": "arrow", "jpeg_encoding": true, "observation_space": {}, "action_space": {}"#,
         set.episodes(),
         set.steps(),
-        serde_json::to_string(&obs_space.json())?,
+        serde_json::to_string(&match goal_layout(spec.task) {
+            Some((m, g)) => goal_space_json(m, g),
+            None => obs_space.json(),
+        })?,
         serde_json::to_string(&act_space.json())?
     );
     if let Some(e) = env_spec {
@@ -249,6 +287,48 @@ fn list(batch: &RecordBatch, name: &str, width: usize) -> anyhow::Result<Vec<f64
     floats(values.as_ref(), name)
 }
 
+/// FetchReach's observation space must be the Dict of [`goal_space_json`] (any key order).
+fn check_goal_space(text: &str, m: usize, g: usize) -> anyhow::Result<()> {
+    let fixed = text.replace("-Infinity", "\"-inf\"").replace("Infinity", "\"inf\"");
+    let v: serde_json::Value = serde_json::from_str(&fixed).context("observation_space is not a serialized space")?;
+    if v["type"] != "Dict" {
+        bail!("the observation space is a {} space; FetchReach's is a Dict (observation, achieved_goal, desired_goal)", v["type"]);
+    }
+    for (key, n) in [("observation", m), ("achieved_goal", g), ("desired_goal", g)] {
+        let sub = serde_json::to_string(&v["subspaces"][key]).unwrap_or_default().replace("\"-inf\"", "-Infinity").replace("\"inf\"", "Infinity");
+        let b = BoxSpace::parse(&sub, &format!("observation_space.{key}"))?;
+        if b.low.len() != n {
+            bail!("observation_space.{key} has {} dimensions; FetchReach's has {n}", b.low.len());
+        }
+    }
+    Ok(())
+}
+
+/// The observations column as `[rows, width]` values: fixed-size lists, or FetchReach's Dict
+/// (`observation` then `desired_goal`; `achieved_goal` must be the observation's first values).
+fn observations(batch: &RecordBatch, width: usize, goal: Option<(usize, usize)>) -> anyhow::Result<Vec<f64>> {
+    let Some((m, g)) = goal else { return list(batch, "observations", width) };
+    let col = batch.column_by_name("observations").ok_or_else(|| anyhow!("no 'observations' column"))?;
+    let st = col.as_any().downcast_ref::<arrow_array::StructArray>().ok_or_else(|| anyhow!("'observations' is {}, not a Dict (struct)", col.data_type()))?;
+    let field = |name: &str, n: usize| -> anyhow::Result<Vec<f64>> {
+        let c = st.column_by_name(name).ok_or_else(|| anyhow!("'observations' has no '{name}'"))?;
+        let one = RecordBatch::try_from_iter([(name, Arc::clone(c))])?;
+        list(&one, name, n).map_err(|e| e.context(format!("observations.{name}")))
+    };
+    let (observation, achieved, desired) = (field("observation", m)?, field("achieved_goal", g)?, field("desired_goal", g)?);
+    let rows = st.len();
+    let mut out = Vec::with_capacity(rows * width);
+    for r in 0..rows {
+        let row = &observation[r * m..(r + 1) * m];
+        if achieved[r * g..(r + 1) * g].iter().zip(row).any(|(x, y)| (x - y).abs() > 1e-9) {
+            bail!("row {r}: achieved_goal {:?} is not the gripper position the observation starts with ({:?})", &achieved[r * g..(r + 1) * g], &row[..g]);
+        }
+        out.extend_from_slice(row);
+        out.extend_from_slice(&desired[r * g..(r + 1) * g]);
+    }
+    Ok(out)
+}
+
 fn bools(batch: &RecordBatch, name: &str) -> anyhow::Result<Vec<bool>> {
     let col = batch.column_by_name(name).ok_or_else(|| anyhow!("no '{name}' column"))?;
     let b = col.as_any().downcast_ref::<BooleanArray>().ok_or_else(|| anyhow!("'{name}' is {}, not bool", col.data_type()))?;
@@ -276,10 +356,17 @@ pub fn import(dir: &Path, spec: &EnvSpec) -> anyhow::Result<DemoSet> {
         other => bail!("data_format is {other:?}; this reads Minari's 'arrow' storage (hdf5 needs libhdf5, parquet is not read yet)"),
     }
     let space = |k: &str| -> anyhow::Result<BoxSpace> { BoxSpace::parse(meta[k].as_str().ok_or_else(|| anyhow!("metadata.json has no {k}"))?, k) };
-    let (obs_space, act_space) = (space("observation_space")?, space("action_space")?);
+    let act_space = space("action_space")?;
     let (o, a) = (spec.obs_dim, spec.act_dim());
-    if obs_space.low.len() != o {
-        bail!("the observation space has {} dimensions; {} has {o}", obs_space.low.len(), spec.task);
+    let obs_text = meta["observation_space"].as_str().ok_or_else(|| anyhow!("metadata.json has no observation_space"))?;
+    match goal_layout(spec.task) {
+        Some((m, g)) => check_goal_space(obs_text, m, g)?,
+        None => {
+            let obs_space = BoxSpace::parse(obs_text, "observation_space")?;
+            if obs_space.low.len() != o {
+                bail!("the observation space has {} dimensions; {} has {o}", obs_space.low.len(), spec.task);
+            }
+        }
     }
     if act_space.low.len() != a {
         bail!("the action space has {} dimensions; {} has {a}", act_space.low.len(), spec.task);
@@ -314,7 +401,7 @@ pub fn import(dir: &Path, spec: &EnvSpec) -> anyhow::Result<DemoSet> {
         // The episode's rows, over however many record batches and files hold them.
         for batch in read_episode(&dir).map_err(at)? {
             rows += batch.num_rows();
-            obs.extend(list(&batch, "observations", o).map_err(at)?);
+            obs.extend(observations(&batch, o, goal_layout(spec.task)).map_err(at)?);
             act.extend(list(&batch, "actions", a).map_err(at)?);
             let r = batch.column_by_name("rewards").ok_or_else(|| at(anyhow!("no 'rewards' column")))?;
             rew.extend(floats(r.as_ref(), "rewards").map_err(at)?);

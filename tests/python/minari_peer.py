@@ -7,7 +7,7 @@ JSON on stdin, {"root": MINARI_DATASETS_PATH, "op": ...}:
 - "compare": {"dataset_id", "demos": an .npz demo file, "low", "high": the action bounds}:
   reads the dataset with minari.load_dataset and gives the largest difference from the demo
   file (observations, next observations, actions in the environment's units, rewards), and
-  what the dataset says of itself.
+  what the dataset says of itself; "recover": false leaves the environment unmade.
 """
 
 import json
@@ -36,6 +36,14 @@ def make(req):
     return {"episodes": ds.total_episodes, "steps": ds.total_steps}
 
 
+def flat(obs):
+    """Our observation from Minari's: FetchReach's Dict is observation, then desired_goal."""
+    if isinstance(obs, dict):
+        assert np.array_equal(obs["achieved_goal"], obs["observation"][:, :3]), "achieved_goal"
+        return np.concatenate([obs["observation"], obs["desired_goal"]], axis=1)
+    return obs
+
+
 def compare(req):
     import minari
 
@@ -48,15 +56,18 @@ def compare(req):
     for ep, n in zip(d.iterate_episodes(), lengths):
         sl = slice(start, start + n)
         acts = low + (demos["actions"][sl] + 1.0) / 2.0 * (high - low)
+        obs = flat(ep.observations)
         for k, ours, theirs in [
-            ("observations", demos["observations"][sl], ep.observations[:-1]),
-            ("next_observations", demos["next_observations"][sl], ep.observations[1:]),
+            ("observations", demos["observations"][sl], obs[:-1]),
+            ("next_observations", demos["next_observations"][sl], obs[1:]),
             ("actions", acts, ep.actions),
             ("rewards", demos["rewards"][sl], ep.rewards),
         ]:
             diffs[k] = max(diffs[k], float(np.max(np.abs(np.asarray(ours, dtype=np.float64) - theirs))))
         start += n
-    env = d.recover_environment() if "env_spec" in d.storage.metadata else None
+    # FetchReach cannot be made in Python on MuJoCo 3.17 (gymnasium-robotics asserts on its
+    # joints): "recover": false skips it.
+    env = d.recover_environment() if req.get("recover", True) and "env_spec" in d.storage.metadata else None
     return {
         "diffs": diffs,
         "episodes": d.total_episodes,

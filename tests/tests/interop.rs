@@ -347,6 +347,23 @@ fn our_demonstrations_export_to_a_minari_dataset_minari_reads() {
     // A second export to the same id is refused, and the first is left as it was.
     let out = awet(&["demos", "export", "--demos", &s(&demos), "--format", "minari", "--out", &s(&root)]);
     assert_eq!(out.status.code(), Some(64), "{}", String::from_utf8_lossy(&out.stderr));
+
+    // FetchReach: Gymnasium's Dict observation (observation, achieved_goal, desired_goal), read
+    // by Minari, and imported back to the same file.
+    let fetch = dir.path().join("fetch_reach.npz");
+    ok(&["demos", "record", "--task", "fetch_reach", "--episodes", "3", "--out", &s(&fetch)]);
+    ok(&["demos", "export", "--demos", &s(&fetch), "--format", "minari", "--out", &s(&root)]);
+    let v = minari_peer(serde_json::json!({"op": "compare", "root": s(&root), "dataset_id": "awet/fetch_reach/expert-v0", "demos": s(&fetch), "low": [-1.0, -1.0, -1.0, -1.0], "high": [1.0, 1.0, 1.0, 1.0], "recover": false}));
+    assert!(v["observation_space"].as_str().is_some_and(|o| o.starts_with("Dict('achieved_goal'")), "{v}");
+    for k in ["observations", "next_observations", "rewards", "actions"] {
+        let d = v["diffs"][k].as_f64().expect(k);
+        assert!(d <= 1e-7, "fetch_reach {k} differs by {d}: {v}");
+    }
+    let back = dir.path().join("fetch_back.npz");
+    ok(&["demos", "import", "--minari", &s(&root.join("awet/fetch_reach/expert-v0")), "--task", "fetch_reach", "--out", &s(&back)]);
+    let (a, b) = (awet_common::demos::DemoSet::load(&fetch, None).expect("ours"), awet_common::demos::DemoSet::load(&back, None).expect("back"));
+    assert_eq!((a.observations.clone(), a.next_observations.clone(), a.rewards.clone()), (b.observations.clone(), b.next_observations.clone(), b.rewards.clone()));
+    assert!(a.actions.iter().zip(&b.actions).all(|(x, y)| (x - y).abs() <= 1e-7), "actions go through float32");
 }
 
 /// Datasets made by Minari's own DataCollector (Reacher-v5: float64 observations; Pendulum-v1:
@@ -400,6 +417,7 @@ fn bad_minari_datasets_are_refused() {
         assert!(!out.exists(), "nothing is written for a refused dataset");
     };
     refused(&fresh("other"), "pendulum", "observation space has 10 dimensions");
+    refused(&fresh("dict"), "fetch_reach", "FetchReach's is a Dict");
     let edit = |d: &Path, from: &str, to: &str| {
         let m = d.join("data/metadata.json");
         let text = std::fs::read_to_string(&m).expect("metadata");
