@@ -232,16 +232,22 @@ pub fn tanh_gaussian_log_prob(head: Tensor<2>, a: Tensor<2>, act: usize) -> Tens
     squashed_log_density(eps, log_std, a)
 }
 
-/// AWAC's advantage weights (Nair et al. 2020, eq. 8, normalized over the batch as in the
-/// authors' code), without gradient:
+/// The largest weight of AWAC's clipped form (CORL's `exp_adv_max`).
+pub const AWAC_EXP_MAX: f64 = 100.0;
+
+/// AWAC's advantage weights (Nair et al. 2020, eq. 8), without gradient: normalized over the
+/// batch as in the authors' code, or CORL's clipped exponential:
 ///
 /// ```text
-/// A(s, a) = Q(s, a) − Q(s, ã),  ã from π(s);     w = B · softmax_B(A / λ)
+/// A(s, a) = Q(s, a) − Q(s, ã),  ã from π(s);     w = B · softmax_B(A / λ)   or   min(exp(A / λ), 100)
 /// ```
-pub fn awac_weights(q: Tensor<2>, q_pi: Tensor<2>, lambda: f64) -> Tensor<2> {
+pub fn awac_weights(q: Tensor<2>, q_pi: Tensor<2>, lambda: f64, form: crate::config::AwacWeights) -> Tensor<2> {
     let adv = (q - q_pi).detach().div_scalar(lambda);
     let rows = adv.dims()[0] as f64;
-    burn::tensor::activation::softmax(adv, 0).mul_scalar(rows).detach()
+    match form {
+        crate::config::AwacWeights::Softmax => burn::tensor::activation::softmax(adv, 0).mul_scalar(rows).detach(),
+        crate::config::AwacWeights::ExpClip => adv.clamp_max(AWAC_EXP_MAX.ln()).exp().detach(),
+    }
 }
 
 /// AWAC's actor loss, `−mean_B(w · log π(a|s))`, from the weights and the log-likelihood of the
@@ -349,8 +355,11 @@ mod tests {
         for (x, y) in again.iter().zip(values(p.log_prob)) {
             assert!((x - y).abs() < 1e-3, "{again:?} vs {y}");
         }
-        let w = values(awac_weights(col(&[1.0, 1.0 + 3f32.ln()], &d), col(&[1.0, 1.0], &d), 1.0));
+        let w = values(awac_weights(col(&[1.0, 1.0 + 3f32.ln()], &d), col(&[1.0, 1.0], &d), 1.0, crate::config::AwacWeights::Softmax));
         assert!((w[0] - 0.5).abs() < 1e-5 && (w[1] - 1.5).abs() < 1e-5, "{w:?}");
+        // The clipped form: exp(A / λ) itself, at most 100 (A / λ = 10 gives 100, not e^10).
+        let w = values(awac_weights(col(&[1.0 + 2f32.ln(), 11.0, 0.0], &d), col(&[1.0, 1.0, 1.0], &d), 1.0, crate::config::AwacWeights::ExpClip));
+        assert!((w[0] - 2.0).abs() < 1e-5 && (w[1] - 100.0).abs() < 1e-3 && (w[2] - (-1f32).exp()).abs() < 1e-6, "{w:?}");
         let l = awac_actor_loss(col(&[0.5, 1.5], &d), col(&[-2.0, -4.0], &d));
         assert!((scalar(l) - 3.5).abs() < 1e-6);
     }

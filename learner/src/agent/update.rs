@@ -162,7 +162,7 @@ impl Agent {
                     (Rlfd::Awac, _) => {
                         // Every row's own action, demonstrations included, weighted by its advantage.
                         let a_rows = self.actions(agent, &dev);
-                        let w = awet::awac_weights(self.q_min(s_a.clone(), a_rows.clone()), self.q_min(s_a.clone(), pa.q), rlfd.awac_lambda);
+                        let w = awet::awac_weights(self.q_min(s_a.clone(), a_rows.clone()), self.q_min(s_a.clone(), pa.q), rlfd.awac_lambda, rlfd.awac_weights);
                         let log_lik = if self.sac() {
                             awet::tanh_gaussian_log_prob(self.actor.mlp.forward(s_a), a_rows, self.act_dim)
                         } else {

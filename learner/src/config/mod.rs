@@ -333,6 +333,26 @@ pub struct RlfdConfig {
     pub bc_weight: f64,
     /// AWAC: the temperature λ of the advantage weights `exp(A / λ)`.
     pub awac_lambda: f64,
+    /// AWAC: how the weights are formed from `A / λ` (optional; `softmax`).
+    #[serde(default, skip_serializing_if = "AwacWeights::is_softmax")]
+    pub awac_weights: AwacWeights,
+}
+
+/// AWAC's advantage weights from `A / λ` over a batch of `B` rows.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AwacWeights {
+    /// `B · softmax_B(A / λ)`: normalized over the batch, as the authors' code (rlkit) does.
+    #[default]
+    Softmax,
+    /// `min(exp(A / λ), 100)`: unnormalized and clipped, as CORL's AWAC (`exp_adv_max = 100`).
+    ExpClip,
+}
+
+impl AwacWeights {
+    fn is_softmax(&self) -> bool {
+        *self == AwacWeights::Softmax
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -555,6 +575,7 @@ fn fill_optional(value: &mut toml::Table) {
     put(None, "trust", toml::Value::try_from(TrustConfig::default()).ok());
     put(Some("service"), "idle_warn_s", Some(toml::Value::Integer(default_idle_warn_s() as i64)));
     put(Some("awet"), "q_norm", toml::Value::try_from(QNorm::default()).ok());
+    put(Some("rlfd"), "awac_weights", toml::Value::try_from(AwacWeights::default()).ok());
 }
 
 fn apply_override(table: &mut toml::Table, spec: &str) -> Result<(), String> {
