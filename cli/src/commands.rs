@@ -45,21 +45,22 @@ fn policy_named(name: &str, a: &EvalArgs) -> Result<Box<dyn Policy + Send>, Fail
         "random" => Ok(Box::new(RandomPolicy::default())),
         path if path.ends_with(".npz") => {
             let p = MlpPolicy::load(std::path::Path::new(path)).map_err(|e| usage(anyhow::anyhow!(e)))?;
-            let (obs, act) = awet_common::tasks::dims(a.task);
-            if (p.obs_dim(), p.act_dim()) != (obs, act) {
-                return Err(usage(anyhow::anyhow!(
-                    "policy file {path} maps {} observations to {} actions; {} has {obs} and {act}",
-                    p.obs_dim(),
-                    p.act_dim(),
-                    a.task
-                )));
-            }
+            check_dims(&p, path, a.task)?;
             Ok(Box::new(p))
         }
         other => Err(usage(anyhow::anyhow!(
             "unknown --policy '{other}': expected 'expert', 'random' or a policy file (.npz, as the learner writes)"
         ))),
     }
+}
+
+/// The policy read from `path` maps the task's observations to its actions.
+pub fn check_dims(p: &MlpPolicy, path: &str, task: awet_common::tasks::TaskName) -> Result<(), Failure> {
+    let (obs, act) = awet_common::tasks::dims(task);
+    if (p.obs_dim(), p.act_dim()) != (obs, act) {
+        return Err(usage(anyhow::anyhow!("policy file {path} maps {} observations to {} actions; {task} has {obs} and {act}", p.obs_dim(), p.act_dim())));
+    }
+    Ok(())
 }
 
 pub fn eval(a: EvalArgs) -> Result<(), Failure> {

@@ -50,16 +50,7 @@ pub fn act(a: ActArgs) -> Result<(), Failure> {
     let mut policy = load(&a.policy)?;
     let env = AnyEnv::new(task)?;
     let spec = env.spec();
-    if (policy.obs_dim(), policy.act_dim()) != (spec.obs_dim, spec.act_dim()) {
-        return Err(usage(anyhow!(
-            "policy file {} maps {} observations to {} actions; {task} has {} and {}",
-            a.policy.display(),
-            policy.obs_dim(),
-            policy.act_dim(),
-            spec.obs_dim,
-            spec.act_dim()
-        )));
-    }
+    crate::commands::check_dims(&policy, &a.policy.display().to_string(), task)?;
     let bytes = std::fs::read(&a.obs).with_context(|| format!("cannot read {}", a.obs.display())).map_err(usage)?;
     let obs = Array::from_npy(&bytes).map_err(|e| usage(anyhow!("observations {}: {e}", a.obs.display())))?;
     let (Data::F64(values), &[n, d]) = (&obs.data, &obs.shape[..]) else {

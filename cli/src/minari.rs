@@ -51,9 +51,11 @@ impl BoxSpace {
 
     /// Reads Minari's serialization (a JSON string whose infinities are `Infinity`).
     fn parse(text: &str, what: &str) -> anyhow::Result<BoxSpace> {
-        // Python's json writes ±inf as bare `Infinity`, which JSON has not: read them as strings.
-        let fixed = text.replace("-Infinity", "\"-inf\"").replace("Infinity", "\"inf\"");
-        let v: serde_json::Value = serde_json::from_str(&fixed).with_context(|| format!("{what} is not a serialized space"))?;
+        BoxSpace::from_value(&space_value(text, what)?, what)
+    }
+
+    /// A Box space from a [`space_value`].
+    fn from_value(v: &serde_json::Value, what: &str) -> anyhow::Result<BoxSpace> {
         if v["type"] != "Box" {
             bail!("{what} is a {} space; only Box spaces are read", v["type"]);
         }
@@ -287,16 +289,21 @@ fn list(batch: &RecordBatch, name: &str, width: usize) -> anyhow::Result<Vec<f64
     floats(values.as_ref(), name)
 }
 
+/// A serialized space as JSON. Python's json writes ±inf as bare `Infinity`, which JSON has
+/// not: they are read as the strings `"inf"` and `"-inf"`.
+fn space_value(text: &str, what: &str) -> anyhow::Result<serde_json::Value> {
+    let fixed = text.replace("-Infinity", "\"-inf\"").replace("Infinity", "\"inf\"");
+    serde_json::from_str(&fixed).with_context(|| format!("{what} is not a serialized space"))
+}
+
 /// FetchReach's observation space must be the Dict of [`goal_space_json`] (any key order).
 fn check_goal_space(text: &str, m: usize, g: usize) -> anyhow::Result<()> {
-    let fixed = text.replace("-Infinity", "\"-inf\"").replace("Infinity", "\"inf\"");
-    let v: serde_json::Value = serde_json::from_str(&fixed).context("observation_space is not a serialized space")?;
+    let v = space_value(text, "observation_space")?;
     if v["type"] != "Dict" {
         bail!("the observation space is a {} space; FetchReach's is a Dict (observation, achieved_goal, desired_goal)", v["type"]);
     }
     for (key, n) in [("observation", m), ("achieved_goal", g), ("desired_goal", g)] {
-        let sub = serde_json::to_string(&v["subspaces"][key]).unwrap_or_default().replace("\"-inf\"", "-Infinity").replace("\"inf\"", "Infinity");
-        let b = BoxSpace::parse(&sub, &format!("observation_space.{key}"))?;
+        let b = BoxSpace::from_value(&v["subspaces"][key], &format!("observation_space.{key}"))?;
         if b.low.len() != n {
             bail!("observation_space.{key} has {} dimensions; FetchReach's has {n}", b.low.len());
         }
