@@ -1,5 +1,6 @@
 //! Time per update of AWET-TD3 (both presets) and plain TD3 at batch 100 with Reacher-sized
-//! networks (obs 10, act 2, hidden [400, 300]), on random data. Run: `cargo bench -p awet-learner
+//! networks (obs 10, act 2, hidden [400, 300]), on random data, on the dense update (the
+//! default) and on burn's autodiff (variants `…_burn`). Run: `cargo bench -p awet-learner
 //! --bench update` (or `deploy/bench-update.sh`, which adds Stable-Baselines3 in the same run).
 //! Prints one JSON line per variant and thread count (1, then 2: the twin critics and the halves
 //! of the actor's passes side by side) with the median and least milliseconds per update over
@@ -14,7 +15,7 @@ use std::time::Instant;
 
 use awet_learner::agent::Agent;
 use awet_learner::buffer::Batch;
-use awet_learner::config::{Config, Preset};
+use awet_learner::config::{Config, Preset, UpdatePath};
 use awet_learner::nets::matrix;
 use burn::tensor::Device;
 use rand::{Rng, SeedableRng};
@@ -58,14 +59,23 @@ fn main() {
     let updates: usize = std::env::var("UPDATES").ok().and_then(|v| v.parse().ok()).unwrap_or(300);
     let blocks = updates.div_ceil(BLOCK).max(1);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
-    let variants = [("td3", false, Preset::Paper), ("awet_td3_paper", true, Preset::Paper), ("awet_td3_reference", true, Preset::Reference)];
+    // Each on the dense update (the default) and on burn's autodiff (`_burn`).
+    let variants = [
+        ("td3", false, Preset::Paper, UpdatePath::Dense),
+        ("awet_td3_paper", true, Preset::Paper, UpdatePath::Dense),
+        ("awet_td3_reference", true, Preset::Reference, UpdatePath::Dense),
+        ("td3_burn", false, Preset::Paper, UpdatePath::Burn),
+        ("awet_td3_paper_burn", true, Preset::Paper, UpdatePath::Burn),
+        ("awet_td3_reference_burn", true, Preset::Reference, UpdatePath::Burn),
+    ];
     // VARIANTS=td3,… runs only those (deploy/bench-update.sh's paired rounds).
     let only = std::env::var("VARIANTS").ok();
     let wanted = |name: &str| only.as_deref().is_none_or(|list| list.split(',').any(|v| v == name));
-    for (name, awet, preset) in variants.into_iter().filter(|v| wanted(v.0)) {
+    for (name, awet, preset, path) in variants.into_iter().filter(|v| wanted(v.0)) {
         let mut cfg = base.clone();
         cfg.awet.enabled = awet;
         cfg.preset = preset;
+        cfg.network.update = path;
         let mut agents: Vec<Agent> = [1, 2]
             .into_iter()
             .map(|threads| {

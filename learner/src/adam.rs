@@ -37,6 +37,31 @@ impl FusedAdam {
     pub fn init(self) -> ModuleOptimizer {
         ModuleOptimizer::from(self)
     }
+
+    /// Step `time` (1 for the first) of parameter `p` with gradient `g` and moments `m`, `v`,
+    /// in place: the arithmetic of [`Optimizer::step`] on plain slices (the dense update's).
+    pub fn step_slices(&self, lr: LearningRate, time: usize, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+        let (b1, b2) = (self.beta_1, self.beta_2);
+        let (f1, f2) = (1.0 - b1, 1.0 - b2);
+        let t = time as i32;
+        let bias_correction2_sqrt = (1.0 - b2.powi(t)).sqrt();
+        let combined_factor = bias_correction2_sqrt / (1.0 - b1.powi(t));
+        let eps = self.epsilon * bias_correction2_sqrt;
+        let lr = lr as f32;
+        let first = time == 1;
+        for (((p, &g), m), v) in p.iter_mut().zip(g.iter()).zip(m.iter_mut()).zip(v.iter_mut()) {
+            let g2 = g * g;
+            if first {
+                *m = g * f1;
+                *v = g2 * f2;
+            } else {
+                *m = *m * b1 + g * f1;
+                *v = *v * b2 + g2 * f2;
+            }
+            let step = (*m * combined_factor) / (v.sqrt() + eps);
+            *p -= step * lr;
+        }
+    }
 }
 
 fn slice(data: &mut TensorData) -> &mut [f32] {
@@ -55,18 +80,10 @@ impl Optimizer for FusedAdam {
     ) -> (Tensor<D>, Option<Self::State<D>>) {
         let device = tensor.device();
         let shape = tensor.shape();
-        let (b1, b2) = (self.beta_1, self.beta_2);
-        let (f1, f2) = (1.0 - b1, 1.0 - b2);
         let (time, moments) = match state {
             Some(s) => (s.momentum.time + 1, Some((s.momentum.moment_1.into_data(), s.momentum.moment_2.into_data()))),
             None => (1, None),
         };
-        let t = time as i32;
-        let bias_correction2_sqrt = (1.0 - b2.powi(t)).sqrt();
-        let combined_factor = bias_correction2_sqrt / (1.0 - b1.powi(t));
-        let eps = self.epsilon * bias_correction2_sqrt;
-        let lr = lr as f32;
-
         // `into_data` hands over the buffer without a copy when the tensor held the only reference.
         let mut theta = tensor.into_data();
         let g = grad.into_data();
@@ -74,23 +91,8 @@ impl Optimizer for FusedAdam {
             Some(mv) => mv,
             None => (TensorData::zeros::<f32, _>(shape.clone()), TensorData::zeros::<f32, _>(shape.clone())),
         };
-        {
-            let (p, m, v) = (slice(&mut theta), slice(&mut m), slice(&mut v));
-            let g = g.as_slice::<f32>().expect("Adam steps f32 gradients");
-            let first = time == 1;
-            for (((p, &g), m), v) in p.iter_mut().zip(g.iter()).zip(m.iter_mut()).zip(v.iter_mut()) {
-                let g2 = g * g;
-                if first {
-                    *m = g * f1;
-                    *v = g2 * f2;
-                } else {
-                    *m = *m * b1 + g * f1;
-                    *v = *v * b2 + g2 * f2;
-                }
-                let step = (*m * combined_factor) / (v.sqrt() + eps);
-                *p -= step * lr;
-            }
-        }
+        let g = g.as_slice::<f32>().expect("Adam steps f32 gradients");
+        self.step_slices(lr, time, slice(&mut theta), g, slice(&mut m), slice(&mut v));
         let tensor = |data: TensorData| Tensor::<D>::from_data(data, &device);
         let momentum = AdaptiveMomentumState::new(time, tensor(m), tensor(v));
         (tensor(theta), Some(AdamState::new(momentum)))

@@ -87,6 +87,22 @@ pub fn agent_advantage_softmax(q_agent: f64, q_expert: f64) -> AgentAdvantage {
     ratio((q_agent - m).exp(), (q_agent - m).exp() + (q_expert - m).exp())
 }
 
+/// The agent advantage `kind` of one update (`None` for `awet.advantage = "none"`), from the
+/// mean Qs of the critic with the lowest mean Q on B_A; `losses` gives that critic's L_BA and
+/// L_BE, asked for only by the loss ratio.
+pub fn advantage_of(kind: crate::config::Advantage, q_agent: f64, q_expert: f64, losses: impl FnOnce() -> (f64, f64)) -> Option<AgentAdvantage> {
+    use crate::config::Advantage;
+    match kind {
+        Advantage::Eq7 => Some(agent_advantage(q_agent, q_expert)),
+        Advantage::LossRatio => {
+            let (l_ba, l_be) = losses();
+            Some(agent_advantage_loss_ratio(l_ba, l_be))
+        }
+        Advantage::Softmax => Some(agent_advantage_softmax(q_agent, q_expert)),
+        Advantage::None => None,
+    }
+}
+
 fn ratio(num: f64, den: f64) -> AgentAdvantage {
     if !num.is_finite() || !den.is_finite() || den.abs() < ADVANTAGE_EPS {
         return AgentAdvantage { value: 0.5, raw: f64::NAN, out_of_range: true };

@@ -2,6 +2,7 @@
 //!
 //! - [`config`]: the TOML config, overrides and validation.
 //! - [`nets`]: the policy and critic networks (burn).
+//! - [`dense`]: the same MLPs with a hand-written forward and backward, for the update.
 //! - [`adam`]: Adam as one pass over each parameter (burn's arithmetic, fused).
 //! - [`awet`]: AWET's equations, one function each, pure.
 //! - [`buffer`]: the expert buffer D_E (with Monte-Carlo returns) and the agent ring buffer D_A.
@@ -29,6 +30,7 @@ pub mod awet;
 pub mod buffer;
 pub mod checkpoint;
 pub mod config;
+pub mod dense;
 pub mod error;
 pub mod fpu;
 pub mod malloc;

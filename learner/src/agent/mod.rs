@@ -15,6 +15,7 @@
 //! [`Agent::update`] takes one agent batch and one expert batch and returns plain numbers;
 //! the loop that feeds it lives in [`crate::trainer`].
 
+mod dense_update;
 mod losses;
 mod offline;
 mod scale;
@@ -102,6 +103,9 @@ pub struct Agent {
     obs_norm: Option<InputScale>,
     /// Threads an update uses (see [`set_update_threads`]).
     threads: usize,
+    /// The dense update's networks and optimizers, ahead of the burn modules while it runs
+    /// (`network.update = "dense"`; see [`dense_update`]).
+    dense: Option<dense_update::DenseState>,
 }
 
 /// `batch` rows of D_A ∪ D_E split in proportion to the buffers' sizes (rounded).
@@ -160,6 +164,7 @@ impl Agent {
             joined: Batch::default(),
             obs_norm: None,
             threads: update_threads(),
+            dense: None,
         }
     }
 
@@ -185,12 +190,17 @@ impl Agent {
 
     /// `rows × act` values from `N(0, std)` as a tensor on `device` (std 0: zeros).
     fn normal(&mut self, rows: usize, std: f64, device: &Device) -> Tensor<2> {
+        self.draw_normal(rows, std);
+        matrix(&self.noise, rows, self.act_dim, device)
+    }
+
+    /// `rows × act` values from `N(0, std)` into `self.noise` (std 0: zeros).
+    fn draw_normal(&mut self, rows: usize, std: f64) {
         self.noise.clear();
         match Normal::new(0.0f32, std as f32) {
             Ok(normal) => self.noise.extend((0..rows * self.act_dim).map(|_| normal.sample(&mut self.rng))),
             Err(_) => self.noise.resize(rows * self.act_dim, 0.0),
         }
-        matrix(&self.noise, rows, self.act_dim, device)
     }
 
     /// The trained policy's actions on `s` (see [`PolicyActions`]).
@@ -251,7 +261,10 @@ impl Agent {
     /// The current policy as plain weights on raw observations (the input scaling folded into
     /// its first layer), for rollouts, evaluation and saving.
     pub fn policy(&self) -> MlpPolicy {
-        let mut layers = self.actor.mlp.export();
+        let mut layers = match &self.dense {
+            Some(d) => d.actor.export(),
+            None => self.actor.mlp.export(),
+        };
         if let (Some(norm), Some(first)) = (&self.obs_norm, layers.first_mut()) {
             *first = norm.fold(std::mem::take(first));
         }
@@ -366,6 +379,10 @@ impl Agent {
     /// `agent` and `expert` as [`Agent::sample`] fills them.
     pub fn update(&mut self, agent: &Batch, expert: &Batch) -> UpdateMetrics {
         let _ftz = FlushDenormals::new();
+        if self.dense_covers() {
+            return self.update_dense(agent, expert);
+        }
+        self.burn_current();
         if self.cfg.rlfd.method == Rlfd::None {
             return self.update_rows(agent, expert);
         }

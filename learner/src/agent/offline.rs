@@ -19,6 +19,7 @@ impl Agent {
     /// Critic pre-training (eq. 2) on D_E for `steps` steps; then the targets copy the critics.
     /// Returns the last step's losses. `progress` hears each step done; `Break` stops early.
     pub fn pretrain_critics(&mut self, expert: &ExpertBuffer, steps: usize, rng: &mut ChaCha8Rng, mut progress: impl FnMut(usize) -> ControlFlow<()>) -> [f64; 2] {
+        self.burn_current();
         let _ftz = FlushDenormals::new();
         let (n, lr, lambda1) = (self.cfg.offline.batch_size, self.cfg.network.lr, self.cfg.offline.lambda1);
         let mut batch = Batch::default();
@@ -54,6 +55,7 @@ impl Agent {
     /// Actor pre-training (eq. 5, or the reference's form) on D_E; then the target copies the
     /// actor. Returns the last step's loss. `progress` as for [`Agent::pretrain_critics`].
     pub fn pretrain_actor(&mut self, expert: &ExpertBuffer, steps: usize, rng: &mut ChaCha8Rng, mut progress: impl FnMut(usize) -> ControlFlow<()>) -> f64 {
+        self.burn_current();
         let _ftz = FlushDenormals::new();
         let (n, lr) = (self.cfg.offline.batch_size, self.cfg.network.lr);
         let (c_l, lambda2) = (self.cfg.awet.c_l, self.cfg.offline.lambda2);
@@ -98,6 +100,7 @@ impl Agent {
     /// AWAC's offline stage: `steps` updates of its own losses on batches of `n` demonstration
     /// transitions; the online updates then count from 0 again.
     pub fn pretrain_awac(&mut self, expert: &ExpertBuffer, steps: usize, n: usize, rng: &mut ChaCha8Rng, mut progress: impl FnMut(usize) -> ControlFlow<()>) -> UpdateMetrics {
+        self.burn_current();
         let (empty, mut batch) = (Batch::default(), Batch::default());
         let mut last = UpdateMetrics::default();
         for step in 0..steps {

@@ -12,9 +12,11 @@ use burn_pack::{Reader, Scalar, Writer};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use super::dense_update::{DenseState, Moments};
 use super::{Agent, InputScale};
 use crate::adam::ScalarAdam;
 use crate::checkpoint::{CheckpointError, Tensors};
+use crate::dense::DenseMlp;
 use crate::nets::Mlp;
 
 /// An RNG stream's position (ChaCha8: seed, stream, word position).
@@ -85,6 +87,34 @@ impl Agent {
 
     /// Adds this agent's tensors to `t` and returns the rest of its state.
     pub fn save_state(&self, t: &mut Tensors) -> Result<AgentState, CheckpointError> {
+        let mut s = self.save_burn_state(t)?;
+        if let Some(d) = &self.dense {
+            write_dense(d, t, &mut s);
+        }
+        Ok(s)
+    }
+
+    /// The dense update's state from the burn modules and optimizers (see
+    /// [`super::dense_update`]).
+    pub(super) fn dense_from_burn(&self) -> DenseState {
+        let mut t = Tensors::default();
+        let s = self.save_burn_state(&mut t).unwrap_or_else(|e| panic!("the agent's own state cannot be read back: {e}"));
+        read_dense(&t, &s).unwrap_or_else(|e| panic!("the agent's own state cannot be read back: {e}"))
+    }
+
+    /// Brings the burn modules and optimizers up to date with the dense update's state and
+    /// drops it: before anything reads or trains the burn modules.
+    pub(super) fn burn_current(&mut self) {
+        let Some(d) = self.dense.take() else { return };
+        let mut t = Tensors::default();
+        let result = self.save_burn_state(&mut t).and_then(|mut s| {
+            write_dense(&d, &mut t, &mut s);
+            self.load_burn_state(&t, &s)
+        });
+        result.unwrap_or_else(|e| panic!("the dense update's state cannot be written to the burn modules: {e}"));
+    }
+
+    fn save_burn_state(&self, t: &mut Tensors) -> Result<AgentState, CheckpointError> {
         for name in NETS {
             for (i, (shape, w, b)) in self.net(name).export().iter().enumerate() {
                 t.put_f32(format!("{name}/{i}/weight"), shape, w);
@@ -130,6 +160,12 @@ impl Agent {
 
     /// Restores what [`Agent::save_state`] saved into this agent, built from the same config.
     pub fn load_state(&mut self, t: &Tensors, s: &AgentState) -> Result<(), CheckpointError> {
+        // The dense state, if any, is rebuilt from the restored modules on the next update.
+        self.dense = None;
+        self.load_burn_state(t, s)
+    }
+
+    fn load_burn_state(&mut self, t: &Tensors, s: &AgentState) -> Result<(), CheckpointError> {
         for name in NETS {
             let n_layers = self.net(name).export().len();
             let mut layers = Vec::with_capacity(n_layers);
@@ -178,5 +214,101 @@ impl Agent {
         self.alpha_opt = s.alpha_opt;
         self.obs_norm = s.obs_norm.clone().map(|(mean, scale)| InputScale { mean, scale });
         Ok(())
+    }
+}
+
+/// The dense update's networks in checkpoint order ([`NETS`]).
+fn dense_nets(d: &DenseState) -> [&DenseMlp; 6] {
+    [&d.actor, &d.actor_target, &d.critics[0], &d.critics[1], &d.critic_targets[0], &d.critic_targets[1]]
+}
+
+/// burn's Adam state, as the checkpoint names it: `NET_opt/LAYER/KIND/FIELD`.
+const MOMENT_1: &str = "momentum.moment_1";
+const MOMENT_2: &str = "momentum.moment_2";
+const TIME: &str = "momentum.time";
+
+/// Writes the dense state over what [`Agent::save_burn_state`] wrote, in the same names.
+fn write_dense(d: &DenseState, t: &mut Tensors, s: &mut AgentState) {
+    for (name, net) in NETS.iter().zip(dense_nets(d)) {
+        for (i, (shape, w, b)) in net.export().iter().enumerate() {
+            t.put_f32(format!("{name}/{i}/weight"), shape, w);
+            t.put_f32(format!("{name}/{i}/bias"), &[b.len()], b);
+        }
+    }
+    for (net, m) in [("actor", &d.actor_opt), ("critic1", &d.critic_opts[0]), ("critic2", &d.critic_opts[1])] {
+        let field = format!("{net}_opt");
+        let scalars = s.optimizers.entry(field.clone()).or_default();
+        for (i, (((mw, mb), (vw, vb)), &(tw, tb))) in m.m.layers.iter().zip(&m.v.layers).zip(&m.time).enumerate() {
+            for (kind, m1, m2, time, len) in [("weight", mw, vw, tw, mw.len()), ("bias", mb, vb, tb, mb.len())] {
+                let key = format!("{i}/{kind}");
+                if time == 0 {
+                    continue;
+                }
+                let shape = if kind == "bias" { vec![len] } else { vec![d_layer(m, i).0, d_layer(m, i).1] };
+                t.put_f32(format!("{field}/{key}/{MOMENT_1}"), &shape, m1);
+                t.put_f32(format!("{field}/{key}/{MOMENT_2}"), &shape, m2);
+                scalars.insert(format!("{key}/{TIME}"), Scalar::from(time));
+            }
+        }
+    }
+}
+
+/// A weight's `[in, out]` from its moments' layer `i` (the moments keep no shape of their own).
+fn d_layer(m: &Moments, i: usize) -> (usize, usize) {
+    m.shapes[i]
+}
+
+fn read_dense(t: &Tensors, s: &AgentState) -> Result<DenseState, CheckpointError> {
+    let net = |name: &str| -> Result<DenseMlp, CheckpointError> {
+        let mut layers = Vec::new();
+        for i in 0.. {
+            let weight = format!("{name}/{i}/weight");
+            if t.names_under(&weight).next().is_none() {
+                break;
+            }
+            let (shape, w) = t.f32(&weight)?;
+            let (_, b) = t.f32(&format!("{name}/{i}/bias"))?;
+            layers.push((shape, w, b));
+        }
+        Ok(DenseMlp::from_layers(&layers))
+    };
+    let moments = |name: &str, net: &DenseMlp| -> Result<Moments, CheckpointError> {
+        let field = format!("{name}_opt");
+        let mut m = Moments::zeros(net);
+        let scalars = s.optimizers.get(&field);
+        for (i, l) in net.layers.iter().enumerate() {
+            for (kind, len) in [("weight", l.w.len()), ("bias", l.b.len())] {
+                let key = format!("{i}/{kind}");
+                let Some(time) = scalars.and_then(|sc| sc.get(&format!("{key}/{TIME}"))) else { continue };
+                let time = usize::try_from(*time).map_err(|_| CheckpointError::field(format!("{field}/{key}/{TIME}"), "not a step count"))?;
+                let m1 = t.f32_len(&format!("{field}/{key}/{MOMENT_1}"), len)?;
+                let m2 = t.f32_len(&format!("{field}/{key}/{MOMENT_2}"), len)?;
+                let (dm, dv, dt) = (&mut m.m.layers[i], &mut m.v.layers[i], &mut m.time[i]);
+                if kind == "weight" {
+                    (dm.0, dv.0, dt.0) = (m1, m2, time);
+                } else {
+                    (dm.1, dv.1, dt.1) = (m1, m2, time);
+                }
+            }
+        }
+        Ok(m)
+    };
+    let [actor, actor_target, c1, c2, t1, t2] = [NETS[0], NETS[1], NETS[2], NETS[3], NETS[4], NETS[5]].map(net);
+    let (actor, c1, c2) = (actor?, c1?, c2?);
+    let (actor_opt, o1, o2) = (moments("actor", &actor)?, moments("critic1", &c1)?, moments("critic2", &c2)?);
+    Ok(DenseState::new(actor, actor_target?, [c1, c2], [t1?, t2?], actor_opt, [o1, o2]))
+}
+
+#[cfg(test)]
+impl AgentState {
+    /// This state (and its tensors `t`) with no optimizer state, as before any step, and the
+    /// update count set to `updates` (tests).
+    pub(super) fn with_fresh_optimizers(&self, t: &Tensors, updates: u64) -> (Tensors, AgentState) {
+        let mut kept = Tensors::default();
+        for name in t.names_under("").filter(|n| !n.contains("_opt/")) {
+            let (shape, values) = t.f32(name).expect("the agent's tensors are f32");
+            kept.put_f32(name, &shape, &values);
+        }
+        (kept, AgentState { updates, optimizers: BTreeMap::new(), ..self.clone() })
     }
 }

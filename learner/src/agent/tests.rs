@@ -57,6 +57,7 @@ fn run(algo: &str) -> (Vec<bool>, bool, [f64; 2]) {
         last = a.update(&batch(&mut rng, sizes.agent), &batch(&mut rng, sizes.expert));
         actor_steps.push(last.actor_loss.is_some());
     }
+    a.burn_current();
     (actor_steps, a.critic2.mlp.export() != before, last.critic_loss)
 }
 
@@ -271,12 +272,135 @@ fn a_non_finite_loss_skips_the_update_whole() {
         a.update(&agent_rows, &expert_rows);
         let mut poisoned = expert_rows.clone();
         poisoned.q_e[0] = 3.4e38;
-        let (actor, critic1, updates) = (a.policy(), a.critic1.mlp.export(), a.updates());
+        let critic1_of = |a: &mut Agent| {
+            a.burn_current();
+            a.critic1.mlp.export()
+        };
+        let (actor, critic1, updates) = (a.policy(), critic1_of(&mut a), a.updates());
         let m = a.update(&agent_rows, &poisoned);
         assert!(m.skipped, "{o:?}: {m:?}");
-        assert_eq!((a.policy().layers, a.critic1.mlp.export(), a.updates()), (actor.layers.clone(), critic1.clone(), updates + 1), "{o:?}: the skipped update changed something");
+        assert_eq!((a.policy().layers, critic1_of(&mut a), a.updates()), (actor.layers.clone(), critic1.clone(), updates + 1), "{o:?}: the skipped update changed something");
         let m = a.update(&agent_rows, &expert_rows);
         assert!(!m.skipped && m.critic_loss.iter().all(|v| v.is_finite()), "{o:?}: {m:?}");
-        assert_ne!(a.critic1.mlp.export(), critic1, "{o:?}: the next update trained nothing");
+        assert_ne!(critic1_of(&mut a), critic1, "{o:?}: the next update trained nothing");
     }
+}
+
+/// The dense update (`network.update = "dense"`) against burn's autodiff: from the same
+/// networks, input scaling and batches (the paper's [400, 300] networks, 100 rows), one
+/// update of each path gives the same losses and advantage and the same gradient of every
+/// weight and bias of the actor and both critics, to 1e-5 relative (each gradient read from
+/// Adam's first moment after a first step, `m = (1 − β1) g`, taken at learning rate 0). For plain TD3, AWET-TD3 with
+/// either preset, an active clip, the other advantages, q_norm, and DDPG; on states that
+/// burn's updates have moved from the initial ones.
+#[test]
+fn dense_update_gradients_match_burns_autodiff() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/configs/reacher.toml");
+    let settings: [&[&str]; 9] = [
+        &["awet.enabled=false"],
+        &["preset=\"paper\""],
+        &["preset=\"paper\"", "awet.c_clip=1e-6"],
+        &["preset=\"paper\"", "awet.advantage=\"loss_ratio\"", "awet.q_norm=\"mean_abs\""],
+        &["preset=\"paper\"", "awet.advantage=\"none\"", "awet.clip=false"],
+        &["preset=\"reference\""],
+        &["preset=\"reference\"", "awet.c_clip=1e-6", "awet.advantage=\"softmax\""],
+        &["algo=\"ddpg\""],
+        &["algo=\"ddpg\"", "awet.enabled=false"],
+    ];
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let scale = InputScale { mean: (0..10).map(|i| 0.1 * i as f32 - 0.4).collect(), scale: (0..10).map(|i| 0.5 + 0.1 * i as f32).collect() };
+    for setting in settings {
+        let build = |update: &str| {
+            let o: Vec<String> = setting.iter().map(|s| s.to_string()).chain([format!("network.update=\"{update}\"")]).collect();
+            let mut a = Agent::new(&Config::load(&path, &o).unwrap_or_else(|e| panic!("{e}")), 10, 2);
+            a.set_input_scale(scale.clone());
+            a
+        };
+        let (mut burn, mut dense) = (build("burn"), build("dense"));
+        assert!(dense.dense_covers() && !burn.dense_covers());
+        let sizes = burn.batch_sizes();
+        let delay = if burn.cfg.algo == Algo::Td3 { burn.cfg.online.policy_delay as u64 } else { 1 };
+        let lr = burn.cfg.network.lr;
+        for round in 0..3 {
+            // burn's updates move the networks on.
+            burn.cfg.network.lr = lr;
+            for _ in 0..5 {
+                burn.update(&batch(&mut rng, sizes.agent), &batch(&mut rng, sizes.expert));
+            }
+            let (b_a, b_e) = (batch(&mut rng, sizes.agent), batch(&mut rng, sizes.expert));
+            // Both from burn's state, with fresh optimizers, on an update that trains the actor,
+            // at learning rate 0: Adam's first step, about lr · sign(g), would turn the rounding
+            // of gradients near 0 into critics that differ by 2 lr before the actor's step.
+            (burn.cfg.network.lr, dense.cfg.network.lr) = (0.0, 0.0);
+            let mut t = crate::checkpoint::Tensors::default();
+            let s = burn.save_state(&mut t).unwrap_or_else(|e| panic!("{e}"));
+            let (t, s) = s.with_fresh_optimizers(&t, delay * (round + 1) - 1);
+            burn.load_state(&t, &s).unwrap_or_else(|e| panic!("{e}"));
+            dense.load_state(&t, &s).unwrap_or_else(|e| panic!("{e}"));
+            let (mb, md) = (burn.update(&b_a, &b_e), dense.update(&b_a, &b_e));
+            let close = |x: f64, y: f64| (x - y).abs() <= 1e-5 * x.abs().max(y.abs()).max(1e-3) || (x.is_nan() && y.is_nan());
+            let pairs = [
+                ("critic 1 loss", mb.critic_loss[0], md.critic_loss[0]),
+                ("critic 2 loss", mb.critic_loss[1], md.critic_loss[1]),
+                ("actor loss", mb.actor_loss.unwrap_or(f64::NAN), md.actor_loss.unwrap_or(f64::NAN)),
+                ("mean Q of B_A", mb.q_agent, md.q_agent),
+                ("mean Q of B_E", mb.q_expert, md.q_expert),
+                ("A_A", mb.a_a, md.a_a),
+            ];
+            assert!(mb.actor_loss.is_some() && !mb.skipped && !md.skipped, "{setting:?}: {mb:?}");
+            let moments = |a: &Agent| {
+                let mut t = crate::checkpoint::Tensors::default();
+                a.save_state(&mut t).unwrap_or_else(|e| panic!("{e}"));
+                t.names_under("").filter(|n| n.ends_with("moment_1")).map(|n| (n.to_owned(), t.f32(n).expect("f32").1)).collect::<Vec<_>>()
+            };
+            let (gb, gd) = (moments(&burn), moments(&dense));
+            assert_eq!(gb.iter().map(|g| &g.0).collect::<Vec<_>>(), gd.iter().map(|g| &g.0).collect::<Vec<_>>(), "{setting:?}: the same parameters stepped");
+            let nets = if burn.twin() { 3 } else { 2 };
+            assert_eq!(gb.len(), nets * 2 * 3, "{setting:?}: every weight and bias of the stepped networks ({:?})", gb.iter().map(|g| &g.0).collect::<Vec<_>>());
+            for ((name, b), (_, d)) in gb.iter().zip(&gd) {
+                let norm = b.iter().map(|v| (*v as f64).powi(2)).sum::<f64>().sqrt();
+                let diff = b.iter().zip(d).map(|(x, y)| ((x - y) as f64).powi(2)).sum::<f64>().sqrt();
+                assert!(diff <= 1e-5 * norm || (norm == 0.0 && diff == 0.0), "{setting:?}, round {round}: {name}: |Δg| {diff:e} against |g| {norm:e}");
+            }
+            for (what, x, y) in pairs {
+                assert!(close(x, y), "{setting:?}, round {round}: {what} {x} (burn) vs {y} (dense)");
+            }
+            // The clip, where active, leaves the critics only B_E's gradient; elsewhere every
+            // gradient is non-zero.
+            assert!(gb.iter().all(|(_, g)| g.iter().any(|v| *v != 0.0)), "{setting:?}: a zero gradient");
+        }
+    }
+}
+
+/// The dense update keeps its state where a checkpoint and the policy read it: a checkpoint
+/// taken after dense updates restores into a new agent that goes on bit for bit, and the
+/// exported policy is the dense actor's.
+#[test]
+fn dense_state_survives_a_checkpoint() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/configs/reacher.toml");
+    let o = ["network.hidden=[16, 16]".to_owned()];
+    let cfg = Config::load(&path, &o).unwrap_or_else(|e| panic!("{e}"));
+    let mut a = Agent::new(&cfg, 10, 2);
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let sizes = a.batch_sizes();
+    let batches: Vec<(Batch, Batch)> = (0..8).map(|_| (batch(&mut rng, sizes.agent), batch(&mut rng, sizes.expert))).collect();
+    let start = a.policy();
+    for (b_a, b_e) in &batches[..5] {
+        a.update(b_a, b_e);
+    }
+    assert!(a.dense.is_some());
+    assert_ne!(a.policy().layers, start.layers, "the policy read is the trained one");
+    let mut t = crate::checkpoint::Tensors::default();
+    let s = a.save_state(&mut t).unwrap_or_else(|e| panic!("{e}"));
+    let mut b = Agent::new(&cfg, 10, 2);
+    b.load_state(&t, &s).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(a.policy().layers, b.policy().layers);
+    let rest = |x: &mut Agent| batches[5..].iter().map(|(b_a, b_e)| format!("{:?}", x.update(b_a, b_e))).collect::<Vec<_>>();
+    assert_eq!(rest(&mut a), rest(&mut b));
+    assert_eq!(a.policy().layers, b.policy().layers);
+    // Brought back into burn, the modules hold what the dense state held.
+    let policy = a.policy();
+    a.burn_current();
+    assert!(a.dense.is_none());
+    assert_eq!(a.policy().layers, policy.layers);
 }

@@ -3,9 +3,9 @@
 
 use burn::optim::GradientsParams;
 
-use crate::awet::{self, AgentAdvantage};
+use crate::awet;
 use crate::buffer::Batch;
-use crate::config::{Advantage, Algo, Preset, Rlfd};
+use crate::config::{Algo, Preset, Rlfd};
 use crate::nets::matrix;
 
 use super::losses::{awet_actor_loss, critic_pass, critic_step, scalar, CriticLosses, ExpertActions};
@@ -78,12 +78,7 @@ impl Agent {
                 // A_A from the critic whose mean Q on B_A is the lowest.
                 let k = if q_means_a[0] <= q_means_a[1] { 0 } else { 1 };
                 (m.q_agent, m.q_expert) = (q_means_a[k], q_means_e[k]);
-                let adv: Option<AgentAdvantage> = match aw.advantage {
-                    Advantage::Eq7 => Some(awet::agent_advantage(m.q_agent, m.q_expert)),
-                    Advantage::LossRatio => Some(awet::agent_advantage_loss_ratio(scalar(l_ba[k].clone()), scalar(l_be[k].clone()))),
-                    Advantage::Softmax => Some(awet::agent_advantage_softmax(m.q_agent, m.q_expert)),
-                    Advantage::None => None,
-                };
+                let adv = awet::advantage_of(aw.advantage, m.q_agent, m.q_expert, || (scalar(l_ba[k].clone()), scalar(l_be[k].clone())));
                 if let Some(a) = adv {
                     (m.a_a, m.a_a_out_of_range) = (a.value, a.out_of_range);
                 }

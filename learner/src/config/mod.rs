@@ -165,6 +165,28 @@ pub struct NetworkConfig {
     pub hidden: Vec<usize>,
     pub lr: f64,
     pub obs_norm: ObsNorm,
+    /// How the online update computes (optional; `dense`).
+    #[serde(default, skip_serializing_if = "UpdatePath::is_dense")]
+    pub update: UpdatePath,
+}
+
+/// The arithmetic of the online update (`network.update`). Both give the same losses and
+/// gradients to float rounding (the agent's tests compare them); `dense` is faster.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum UpdatePath {
+    /// The hand-written forward and backward of `learner/src/dense.rs` where it covers the
+    /// update (TD3 and DDPG, plain or with AWET, without an RLfD baseline); burn otherwise.
+    #[default]
+    Dense,
+    /// burn's autodiff for every update.
+    Burn,
+}
+
+impl UpdatePath {
+    fn is_dense(&self) -> bool {
+        *self == UpdatePath::Dense
+    }
 }
 
 /// The networks' input scaling.
@@ -576,6 +598,7 @@ fn fill_optional(value: &mut toml::Table) {
     put(Some("service"), "idle_warn_s", Some(toml::Value::Integer(default_idle_warn_s() as i64)));
     put(Some("awet"), "q_norm", toml::Value::try_from(QNorm::default()).ok());
     put(Some("rlfd"), "awac_weights", toml::Value::try_from(AwacWeights::default()).ok());
+    put(Some("network"), "update", toml::Value::try_from(UpdatePath::default()).ok());
 }
 
 fn apply_override(table: &mut toml::Table, spec: &str) -> Result<(), String> {
