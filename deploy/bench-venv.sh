@@ -1,17 +1,18 @@
 #!/usr/bin/env bash
-# Makes (once) the venv the update benchmark compares against: Stable-Baselines3's TD3 on
-# PyTorch (CPU). Prints the venv's python. PyPI's torch wheel is large (it brings CUDA
-# libraries it will not use here); this is for the benchmark only, never the tests.
+# Makes (once) the venv the benchmarks compare against: Stable-Baselines3's TD3 on PyTorch
+# (CPU), with MuJoCo for its runs on Gymnasium's Reacher-v5 (`awet bench train`). Prints the
+# venv's python. PyPI's torch wheel is large (it brings CUDA libraries it will not use here);
+# this is for the benchmarks only, never the tests.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 venv="${AWET_BENCH_VENV:-$root/.venv-bench}"
-stamp="$venv/.complete-sb3-2.9.2-torch-2.15.0"
+stamp="$venv/.complete-sb3-2.9.2-torch-2.15.0-mujoco-3.17.0"
 if [[ ! -f "$stamp" ]]; then
   echo "bench-venv: creating $venv (once; downloads PyTorch)" >&2
   rm -rf "$venv"
   python3 -m venv "$venv"
   "$venv/bin/python" -m pip install --quiet --disable-pip-version-check \
-    "torch==2.15.0" "stable-baselines3==2.9.2" "gymnasium==1.4.0" >&2
+    "torch==2.15.0" "stable-baselines3==2.9.2" "gymnasium==1.4.0" "mujoco==3.17.0" >&2
   touch "$stamp"
 fi
 echo "$venv/bin/python"

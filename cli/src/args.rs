@@ -220,6 +220,40 @@ pub enum BenchCommand {
     /// Time of one half-episode ET check: a 26-observation rollout against 100 expert prefixes
     /// of 25 observations, per task, from its demo file (demos/TASK.npz).
     Dtw(BenchDtwArgs),
+    /// One real single-process run (the learner beside this binary, the task's default config)
+    /// and where its time went, beside Stable-Baselines3's TD3 `learn()` on Gymnasium's
+    /// environment with the same networks, batch and updates per step.
+    Train(BenchTrainArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct BenchTrainArgs {
+    #[arg(long, default_value = "reacher")]
+    pub task: TaskName,
+    /// Kept episodes of our run.
+    #[arg(long, default_value_t = 500)]
+    pub episodes: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Threads of our update and of PyTorch.
+    #[arg(long, default_value_t = 2)]
+    pub threads: usize,
+    /// The config (default: deploy/configs/TASK.toml).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Environment steps of the Stable-Baselines3 run (default: as many as ours took).
+    #[arg(long)]
+    pub sb3_steps: Option<usize>,
+    /// The Python with Stable-Baselines3 and MuJoCo (default: .venv-bench/bin/python, made by
+    /// deploy/bench-venv.sh).
+    #[arg(long)]
+    pub sb3_python: Option<PathBuf>,
+    /// Our run only.
+    #[arg(long)]
+    pub no_sb3: bool,
+    /// Print one JSON object instead of tables.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]

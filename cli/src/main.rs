@@ -49,6 +49,7 @@ fn main() -> ExitCode {
         Command::Act(a) => export::act(a),
         Command::Bench { command: BenchCommand::Env(a) } => bench::env(a),
         Command::Bench { command: BenchCommand::Dtw(a) } => bench::dtw(a),
+        Command::Bench { command: BenchCommand::Train(a) } => bench::train(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

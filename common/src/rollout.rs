@@ -68,6 +68,8 @@ pub struct RolloutScratch {
     normalized: Vec<f64>,
     action: Vec<f64>,
     dtw: DtwScratch,
+    /// Seconds spent in the half-episode checks, summed over the rollouts with this scratch.
+    pub dtw_seconds: f64,
 }
 
 /// Exploration on the normalized scale: `a ← clip(a + ε, −1, 1)`, `ε ~ noise` per dimension
@@ -126,8 +128,10 @@ pub fn roll_out(
         if step + 1 == half
             && let Some(et) = &spec.early_termination
         {
+            let start = std::time::Instant::now();
             let experts: Vec<Seq<'_>> = et.prefixes.iter().map(|p| Seq::new(p, obs_dim)).collect();
             let s = min_dtw(Seq::new(&scratch.seen, obs_dim), &experts, et.band, Some(et.s_th), &mut scratch.dtw);
+            scratch.dtw_seconds += start.elapsed().as_secs_f64();
             out.dtw = Some(s);
             if s > et.s_th {
                 return Ok(());

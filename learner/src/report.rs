@@ -51,6 +51,30 @@ pub struct Report {
     pub lost_after_checkpoint: u64,
     /// The commit the learner was built from ([`crate::BUILD_COMMIT`]).
     pub commit: &'static str,
+    /// Where the single-process trainer's time went (`awet bench train` reads it).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub timing: Option<Timing>,
+}
+
+/// Seconds per phase of a single-process run, and what they did, for the process that
+/// finished the run (a resumed run counts from its resumption).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct Timing {
+    /// The offline stage (demonstrations, D_E, pre-training).
+    pub offline_s: f64,
+    /// Rollouts: environment steps and the policy's actions, without the ET check.
+    pub rollout_s: f64,
+    /// The half-episode DTW checks.
+    pub dtw_s: f64,
+    /// Sampling the batches and the updates.
+    pub update_s: f64,
+    /// The §7 evaluations (after the offline stage, periodic and final).
+    pub eval_s: f64,
+    /// Taking checkpoints (their writing runs on its own thread).
+    pub checkpoint_s: f64,
+    /// Environment steps of the rollouts (discarded episodes included) and updates done.
+    pub env_steps: u64,
+    pub updates: u64,
 }
 
 impl Report {
@@ -78,6 +102,7 @@ impl Report {
             best_at_episode: None,
             lost_after_checkpoint: 0,
             commit: crate::BUILD_COMMIT,
+            timing: None,
         }
     }
 }

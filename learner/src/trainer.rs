@@ -36,7 +36,7 @@ use crate::checkpoint::{self, Checkpoint, Tensors};
 use crate::config::{Config, TimeLimit};
 use crate::error::TrainError;
 use crate::offline::{early_termination, offline_stage, Offline};
-use crate::report::{Means, Report, Status, Summary};
+use crate::report::{Means, Report, Status, Summary, Timing};
 use crate::resume::{Core, Parts};
 use crate::rundir::RunDir;
 
@@ -125,7 +125,11 @@ pub fn run(cfg: &Config, run_dir: &Path, resume: bool, shutdown: &Shutdown) -> R
     if let Some(b) = &bar {
         b.0.set_message(format!("{} seed {}: offline stage", cfg.task, cfg.seed));
     }
+    let started = Instant::now();
     let (mut out, offline, mut p) = start(cfg, run_dir, resume, &mut agent, &mut rng, &mut d_a, shutdown)?;
+    // The offline stage's own time, and the evaluation after it (the rest of `start`).
+    let mut timing = Timing { offline_s: offline.seconds, ..Timing::default() };
+    timing.eval_s = (started.elapsed().as_secs_f64() - offline.seconds).max(0.0);
     let mut last_eval: Option<f64> = None;
     if let Some(b) = &bar {
         // A resumed run starts where it was; the ETA counts from here.
@@ -135,7 +139,9 @@ pub fn run(cfg: &Config, run_dir: &Path, resume: bool, shutdown: &Shutdown) -> R
     let mut metrics = cfg.service.metrics.map(crate::metrics::Served::start).transpose()?;
     let writer = checkpoint::Writer::new(checkpoint::folder(run_dir));
     if p.attempt == 0 {
+        let t0 = Instant::now();
         writer.submit(snapshot(cfg, &mut out, &offline, p, &rng, &agent, &d_a)?, 0);
+        timing.checkpoint_s += t0.elapsed().as_secs_f64();
     }
     let expert = offline.expert.as_ref();
     let mut last = UpdateMetrics::default();
@@ -166,7 +172,11 @@ pub fn run(cfg: &Config, run_dir: &Path, resume: bool, shutdown: &Shutdown) -> R
     while p.kept < cfg.online.episodes && p.attempt < max_attempts && !shutdown.is_triggered() {
         let seed = episode_seed(cfg.seed, SeedStream::Train, p.attempt as u64);
         p.attempt += 1;
+        let (t0, dtw0) = (Instant::now(), scratch.dtw_seconds);
         roll_out(&mut env, &mut agent.policy(), &spec, seed, &mut rng, &mut scratch, &mut episode)?;
+        timing.dtw_s += scratch.dtw_seconds - dtw0;
+        timing.rollout_s += t0.elapsed().as_secs_f64() - (scratch.dtw_seconds - dtw0);
+        timing.env_steps += episode.steps as u64;
         let (keep, error) = (episode.kept, episode.failed);
         let mut line = EpisodeLine {
             attempt: p.attempt,
@@ -190,11 +200,13 @@ pub fn run(cfg: &Config, run_dir: &Path, resume: bool, shutdown: &Shutdown) -> R
             line.kept_index = Some(p.kept);
             let n_updates = (episode.steps as f64 * cfg.online.updates_per_step).round() as usize;
             let mut sum = Summary::default();
+            let t0 = Instant::now();
             for _ in 0..n_updates {
                 agent.sample(&mut rng, &d_a, expert, &mut batch_a, &mut batch_e);
                 last = agent.update(&batch_a, &batch_e);
                 sum.add(&last);
             }
+            timing.update_s += t0.elapsed().as_secs_f64();
             line.means = sum.means();
             line.updates = agent.updates();
         }
@@ -203,7 +215,9 @@ pub fn run(cfg: &Config, run_dir: &Path, resume: bool, shutdown: &Shutdown) -> R
 
         let kept = p.kept;
         if line.kept && (kept % cfg.eval.every == 0) && kept < cfg.online.episodes {
+            let t0 = Instant::now();
             let report = evaluate(&mut eval_env, &mut agent.policy(), cfg.eval.episodes, cfg.seed);
+            timing.eval_s += t0.elapsed().as_secs_f64();
             out.eval(kept, agent.updates(), &report)?;
             if let Some(m) = &mut metrics {
                 m.eval = Some((report.success_rate, kept as u64));
@@ -219,7 +233,9 @@ pub fn run(cfg: &Config, run_dir: &Path, resume: bool, shutdown: &Shutdown) -> R
             );
         }
         if line.kept && kept % cfg.checkpoint.every == 0 && kept < cfg.online.episodes {
+            let t0 = Instant::now();
             writer.submit(snapshot(cfg, &mut out, &offline, p, &rng, &agent, &d_a)?, kept as u64);
+            timing.checkpoint_s += t0.elapsed().as_secs_f64();
             if let Some(m) = &mut metrics {
                 m.checkpoint_at = Some(std::time::Instant::now());
             }
@@ -247,13 +263,16 @@ pub fn run(cfg: &Config, run_dir: &Path, resume: bool, shutdown: &Shutdown) -> R
         return Err(TrainError::Stopped { kept: kept as u64 });
     }
     writer.finish();
+    let t0 = Instant::now();
     let fin = evaluate(&mut eval_env, &mut policy, cfg.eval.episodes, cfg.seed);
+    timing.eval_s += t0.elapsed().as_secs_f64();
+    timing.updates = agent.updates();
     out.eval(kept, agent.updates(), &fin)?;
     if let Some(m) = &mut metrics {
         m.eval = Some((fin.success_rate, kept as u64));
         m.record(sample("done", &p, &agent, &d_a, &last, out.elapsed()));
     }
-    let report = out.finish(counts(Report::from_eval(cfg, &fin)))?;
+    let report = out.finish(counts(Report { timing: Some(timing), ..Report::from_eval(cfg, &fin) }))?;
     info!(
         "done: {kept} episodes kept, {discarded} discarded; success {:.0}%, return {:.2}; {:.0} s; run directory {}",
         100.0 * report.success_rate,
