@@ -6,13 +6,13 @@
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 venv="${AWET_BENCH_VENV:-$root/.venv-bench}"
-stamp="$venv/.complete-sb3-2.9.2-torch-2.15.0-mujoco-3.17.0"
+stamp="$venv/.complete-sb3-2.9.2-torch-2.15.0-mujoco-3.17.0-imageio-2.37.0-packaging-25.0"
 if [[ ! -f "$stamp" ]]; then
-  echo "bench-venv: creating $venv (once; downloads PyTorch)" >&2
-  rm -rf "$venv"
+  # Made or completed in place (pip skips what is there): a new pin does not fetch PyTorch again.
+  echo "bench-venv: installing into $venv (once; downloads PyTorch)" >&2
   python3 -m venv "$venv"
   "$venv/bin/python" -m pip install --quiet --disable-pip-version-check \
-    "torch==2.15.0" "stable-baselines3==2.9.2" "gymnasium==1.4.0" "mujoco==3.17.0" >&2
+    "torch==2.15.0" "stable-baselines3==2.9.2" "gymnasium==1.4.0" "mujoco==3.17.0" "imageio==2.37.0" "packaging==25.0" >&2
   touch "$stamp"
 fi
 echo "$venv/bin/python"

@@ -38,7 +38,12 @@ fn main() {
             }
             if let Some(branch) = git(here, &["symbolic-ref", "-q", "HEAD"]) {
                 if let Some(p) = git(here, &["rev-parse", "--path-format=absolute", "--git-path", &branch]) {
+                    // And its folder: a branch whose ref is packed has no file of its own until
+                    // the next commit writes one, which a watch on the file alone would miss.
                     watch(Path::new(&p));
+                    if let Some(dir) = Path::new(&p).parent() {
+                        watch(dir);
+                    }
                 }
             }
             let dirty = git(here, &[&["status", "--porcelain", "--untracked-files=no", "--"][..], &SOURCES[..]].concat()).is_some_and(|s| !s.is_empty());

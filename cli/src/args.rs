@@ -241,6 +241,10 @@ pub struct BenchTrainArgs {
     /// The config (default: deploy/configs/TASK.toml).
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Config overrides for our run, as the learner's `--set` takes them (repeatable), e.g.
+    /// `--set network.update='"burn"'`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
     /// Environment steps of the Stable-Baselines3 run (default: as many as ours took).
     #[arg(long)]
     pub sb3_steps: Option<usize>,

@@ -127,12 +127,23 @@ pub fn train(a: crate::args::BenchTrainArgs) -> Result<(), Failure> {
     if !config.is_file() {
         return Err(crate::usage(anyhow!("{}: no such config (run from the repository root, or give --config)", config.display())));
     }
+    // SB3's side is checked before our run, not after it.
+    let sb3_python = a.sb3_python.clone().unwrap_or_else(|| ".venv-bench/bin/python".into());
+    if !a.no_sb3 {
+        if gym_id(a.task).is_none() {
+            return Err(crate::usage(anyhow!("{}: no Gymnasium environment for Stable-Baselines3 to run here; use --no-sb3", a.task)));
+        }
+        if !sb3_python.exists() {
+            return Err(crate::usage(anyhow!("{}: no such Python; make the venv with `bash deploy/bench-venv.sh` (or give --sb3-python, or --no-sb3)", sb3_python.display())));
+        }
+    }
     let dir = std::env::temp_dir().join(format!("awet-bench-train-{}", std::process::id()));
     let learner = std::env::current_exe().context("this binary's path")?.with_file_name("learner");
     let status = std::process::Command::new(&learner)
         .arg("--config")
         .arg(&config)
         .args(["--set", &format!("online.episodes={}", a.episodes), "--set", &format!("seed={}", a.seed)])
+        .args(a.overrides.iter().flat_map(|o| ["--set", o.as_str()]))
         .args(["--update-threads", &a.threads.to_string()])
         .arg("--run-dir")
         .arg(&dir)
@@ -163,15 +174,15 @@ pub fn train(a: crate::args::BenchTrainArgs) -> Result<(), Failure> {
     let sb3 = if a.no_sb3 {
         None
     } else {
-        Some(sb3_learn(&a, &resolved, env_steps as usize)?)
+        Some(sb3_learn(&a, &sb3_python, &resolved, env_steps as usize)?)
     };
-    let out = serde_json::json!({ "task": a.task, "episodes": a.episodes, "seed": a.seed, "threads": a.threads, "ours": ours, "sb3": sb3 });
+    let out = serde_json::json!({ "task": a.task, "episodes": a.episodes, "seed": a.seed, "threads": a.threads, "overrides": a.overrides, "ours": ours, "sb3": sb3 });
     let _ = std::fs::remove_dir_all(&dir);
     if a.json {
         println!("{}", serde_json::to_string(&out).context("encoding")?);
         return Ok(());
     }
-    println!("awet bench train: {}, {} kept episodes, seed {}, {} thread(s)", a.task, a.episodes, a.seed, a.threads);
+    println!("awet bench train: {}, {} kept episodes, seed {}, {} thread(s) {:?}", a.task, a.episodes, a.seed, a.threads, a.overrides);
     println!("{:<22} {:>9} {:>11} {:>14} {:>11}", "", "seconds", "env steps", "env steps/s", "updates/s");
     println!("{:<22} {:>9.1} {:>11.0} {:>14.0} {:>11.0}", "ours (online stage)", online_s, env_steps, f(&ours, "env_steps_per_s"), f(&ours, "updates_per_s"));
     if let Some(s) = &out["sb3"].as_object() {
@@ -194,15 +205,9 @@ pub fn train(a: crate::args::BenchTrainArgs) -> Result<(), Failure> {
 
 /// Stable-Baselines3's TD3 `learn()` for `steps` environment steps (or `--sb3-steps`) with the
 /// resolved config's networks and hyper-parameters (learner/benches/sb3_td3_learn.py).
-fn sb3_learn(a: &crate::args::BenchTrainArgs, cfg: &toml::Table, steps: usize) -> Result<serde_json::Value, Failure> {
+fn sb3_learn(a: &crate::args::BenchTrainArgs, python: &std::path::Path, cfg: &toml::Table, steps: usize) -> Result<serde_json::Value, Failure> {
     use anyhow::anyhow;
-    let Some(env) = gym_id(a.task) else {
-        return Err(crate::usage(anyhow!("{}: no Gymnasium environment for Stable-Baselines3 to run here; use --no-sb3", a.task)));
-    };
-    let python = a.sb3_python.clone().unwrap_or_else(|| ".venv-bench/bin/python".into());
-    if !python.exists() {
-        return Err(crate::usage(anyhow!("{}: no such Python; make the venv with `bash deploy/bench-venv.sh` (or give --sb3-python, or --no-sb3)", python.display())));
-    }
+    let env = gym_id(a.task).ok_or_else(|| anyhow!("{}: no Gymnasium environment", a.task))?;
     let get = |table: &str, key: &str| cfg.get(table).and_then(|t| t.get(key)).cloned().ok_or_else(|| anyhow!("the run's config.toml has no {table}.{key}"));
     let num = |table: &str, key: &str| -> anyhow::Result<f64> {
         let v = get(table, key)?;
@@ -227,10 +232,54 @@ fn sb3_learn(a: &crate::args::BenchTrainArgs, cfg: &toml::Table, steps: usize) -
         "exploration_sigma": num("online", "exploration_sigma")?,
     });
     let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../learner/benches/sb3_td3_learn.py");
-    let out = std::process::Command::new(&python).arg(&script).arg(spec.to_string()).output().with_context(|| format!("starting {}", python.display()))?;
+    let out = std::process::Command::new(python).arg(&script).arg(spec.to_string()).output().with_context(|| format!("starting {}", python.display()))?;
     if !out.status.success() {
         return Err(anyhow!("Stable-Baselines3's run failed ({}): {}", out.status, String::from_utf8_lossy(&out.stderr).lines().last().unwrap_or("")).into());
     }
     let line = String::from_utf8_lossy(&out.stdout);
     Ok(serde_json::from_str(line.trim()).with_context(|| format!("Stable-Baselines3's output: {line}"))?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::args::BenchTrainArgs;
+
+    fn args() -> BenchTrainArgs {
+        BenchTrainArgs {
+            task: TaskName::Reacher,
+            episodes: 5,
+            seed: 0,
+            threads: 2,
+            config: Some(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/configs/reacher.toml")),
+            overrides: Vec::new(),
+            sb3_steps: None,
+            sb3_python: None,
+            no_sb3: true,
+            json: true,
+        }
+    }
+
+    fn usage_error(a: BenchTrainArgs) -> String {
+        match train(a) {
+            Err(Failure::Usage(e)) => format!("{e:#}"),
+            Err(Failure::Other(e)) => panic!("not a usage error: {e:#}"),
+            Ok(()) => panic!("accepted"),
+        }
+    }
+
+    /// Bad arguments are refused before anything runs, naming what is wrong.
+    #[test]
+    fn bench_train_refuses_bad_arguments() {
+        assert!(usage_error(BenchTrainArgs { threads: 3, ..args() }).contains("--threads 3"));
+        assert!(usage_error(BenchTrainArgs { episodes: 0, ..args() }).contains("--episodes"));
+        let missing = usage_error(BenchTrainArgs { config: Some("no/such/config.toml".into()), ..args() });
+        assert!(missing.contains("no/such/config.toml"), "{missing}");
+        // SB3's side, before our run: FetchReach has no Gymnasium environment here, and the
+        // Python must exist.
+        let fetch = usage_error(BenchTrainArgs { task: TaskName::FetchReach, no_sb3: false, ..args() });
+        assert!(fetch.contains("--no-sb3"), "{fetch}");
+        let python = usage_error(BenchTrainArgs { no_sb3: false, sb3_python: Some("no/such/python".into()), ..args() });
+        assert!(python.contains("no/such/python"), "{python}");
+    }
 }
