@@ -69,6 +69,11 @@ impl Trace {
         &mut self.acts[0]
     }
 
+    /// The input of the last pass, as [`Trace::input`] was filled for it.
+    pub fn filled_input(&self) -> &[f32] {
+        self.acts.first().map_or(&[], Vec::as_slice)
+    }
+
     /// The last forward pass's output, `[rows, out]`.
     pub fn output(&self) -> &[f32] {
         self.acts.last().map_or(&[], Vec::as_slice)
@@ -268,27 +273,25 @@ mod tests {
         let loss = |m: &DenseMlp, x: &[f32]| reference_forward(m, x, rows).iter().zip(&c).map(|(o, c)| (o * c) as f64).sum::<f64>();
         let h = 1e-3f32;
         let mut checked = 0;
+        // Central difference of the loss in one parameter, `param` picking it out of the net.
+        let fd = |mlp: &mut DenseMlp, param: &dyn Fn(&mut DenseMlp) -> &mut f32| {
+            let p0 = *param(mlp);
+            *param(mlp) = p0 + h;
+            let up = loss(mlp, &x);
+            *param(mlp) = p0 - h;
+            let down = loss(mlp, &x);
+            *param(mlp) = p0;
+            (up - down) / (2.0 * h as f64)
+        };
         for li in 0..mlp.layers.len() {
             for wi in (0..mlp.layers[li].w.len()).step_by(7) {
-                let w0 = mlp.layers[li].w[wi];
-                mlp.layers[li].w[wi] = w0 + h;
-                let up = loss(&mlp, &x);
-                mlp.layers[li].w[wi] = w0 - h;
-                let down = loss(&mlp, &x);
-                mlp.layers[li].w[wi] = w0;
-                let fd = (up - down) / (2.0 * h as f64);
-                assert!((fd - g.layers[li].0[wi] as f64).abs() < 2e-3, "layer {li} weight {wi}: {fd} vs {}", g.layers[li].0[wi]);
+                let d = fd(&mut mlp, &|m| &mut m.layers[li].w[wi]);
+                assert!((d - g.layers[li].0[wi] as f64).abs() < 2e-3, "layer {li} weight {wi}: {d} vs {}", g.layers[li].0[wi]);
                 checked += 1;
             }
             for bi in 0..mlp.layers[li].b.len() {
-                let b0 = mlp.layers[li].b[bi];
-                mlp.layers[li].b[bi] = b0 + h;
-                let up = loss(&mlp, &x);
-                mlp.layers[li].b[bi] = b0 - h;
-                let down = loss(&mlp, &x);
-                mlp.layers[li].b[bi] = b0;
-                let fd = (up - down) / (2.0 * h as f64);
-                assert!((fd - g.layers[li].1[bi] as f64).abs() < 2e-3, "layer {li} bias {bi}: {fd} vs {}", g.layers[li].1[bi]);
+                let d = fd(&mut mlp, &|m| &mut m.layers[li].b[bi]);
+                assert!((d - g.layers[li].1[bi] as f64).abs() < 2e-3, "layer {li} bias {bi}: {d} vs {}", g.layers[li].1[bi]);
             }
         }
         assert!(checked > 20);

@@ -35,14 +35,11 @@ pub(super) struct Moments {
     pub(super) v: Grads,
     /// Per layer: the weight's and the bias's step counts.
     pub(super) time: Vec<(usize, usize)>,
-    /// Per layer: the weight's `[in, out]`.
-    pub(super) shapes: Vec<(usize, usize)>,
 }
 
 impl Moments {
     pub(super) fn zeros(net: &DenseMlp) -> Self {
-        let shapes = net.layers.iter().map(|l| (l.inp, l.out)).collect();
-        Moments { m: Grads::zeros_like(net), v: Grads::zeros_like(net), time: vec![(0, 0); net.layers.len()], shapes }
+        Moments { m: Grads::zeros_like(net), v: Grads::zeros_like(net), time: vec![(0, 0); net.layers.len()] }
     }
 
     fn step(&mut self, net: &mut DenseMlp, g: &Grads, lr: f64) {
@@ -265,7 +262,7 @@ fn actor_share(c: &Ctx, actor_net: &DenseMlp, critic_nets: &[DenseMlp; 2], w: &m
     mu.extend(actor.output().iter().map(|h| h.tanh()));
     let critics = if k.min_of_twins { 2 } else { 1 };
     for (i, t) in critic.iter_mut().enumerate().take(critics) {
-        let states = actor.input(actor_net, rows);
+        let states = actor.filled_input();
         let x = t.input(&critic_nets[i], rows);
         for (row, (state, m)) in x.chunks_exact_mut(o + a).zip(states.chunks_exact(o).zip(mu.chunks_exact(a))) {
             row[..o].copy_from_slice(state);

@@ -244,18 +244,14 @@ fn write_dense(d: &DenseState, t: &mut Tensors, s: &mut AgentState) {
                 if time == 0 {
                     continue;
                 }
-                let shape = if kind == "bias" { vec![len] } else { vec![d_layer(m, i).0, d_layer(m, i).1] };
+                // A weight is `[in, out]`, and its layer's bias has `out` values.
+                let shape = if kind == "bias" { vec![len] } else { vec![len / mb.len(), mb.len()] };
                 t.put_f32(format!("{field}/{key}/{MOMENT_1}"), &shape, m1);
                 t.put_f32(format!("{field}/{key}/{MOMENT_2}"), &shape, m2);
                 scalars.insert(format!("{key}/{TIME}"), Scalar::from(time));
             }
         }
     }
-}
-
-/// A weight's `[in, out]` from its moments' layer `i` (the moments keep no shape of their own).
-fn d_layer(m: &Moments, i: usize) -> (usize, usize) {
-    m.shapes[i]
 }
 
 fn read_dense(t: &Tensors, s: &AgentState) -> Result<DenseState, CheckpointError> {
