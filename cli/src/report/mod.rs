@@ -9,7 +9,9 @@
 //!
 //! - Table I's analogue: success mean ± std over seeds (sample std), mean return and wall
 //!   time per setting, beside the paper's Table I row where the agent has one. Ablations and
-//!   other bases are rows of their own, their switches named (the paper's Tables II–V).
+//!   other bases are rows of their own, their switches named.
+//! - The paper's Tables II–V laid out as the paper lays them out, with each cell's paired test
+//!   against full AWET and the order of the means ([`tables`]).
 //! - Paired Wilcoxon signed-rank tests between the settings of one task and budget, over the
 //!   seeds both ran (exact two-sided p).
 //! - One SVG per task: success against kept episodes, mean ± std over seeds, from each run's
@@ -29,6 +31,8 @@ use awet_common::plot::{self, Panel, Series};
 use crate::args::ReportArgs;
 use crate::experiment::{read_ledger, Record};
 use crate::{usage, Failure};
+
+mod tables;
 
 pub const BEGIN: &str = "<!-- awet report: begin (generated from the ledger by `awet report`; edits inside are overwritten) -->";
 pub const END: &str = "<!-- awet report: end -->";
@@ -366,6 +370,7 @@ fn render(ledger: &Path, records: &[Record], plots: Option<(&Path, &str)>) -> an
             superseded.join("; ")
         );
     }
+    tables::render(&mut md, &gs);
     early_termination(&mut md, &gs);
     let _ = writeln!(md, "\n### Paired Wilcoxon signed-rank tests\n");
     let _ = writeln!(md, "Between settings of one task and budget, over the seeds both ran; with n pairs the smallest possible two-sided p is 2/2ⁿ (0.25 for 3 seeds), so 3 seeds cannot show significance at 0.05.\n");
@@ -623,6 +628,37 @@ mod tests {
         let md = render(Path::new("ledger.jsonl"), &records, None).expect("render");
         assert!(md.contains("| reacher | r | AWET-TD3 (paper) | 10 | 0, 1 | 95.0 ± 7.1% |"), "{md}");
         assert!(md.contains("the same setting and seed or by a later run whose config (seed aside) differs: reacher r (10 episodes): 3."), "{md}");
+    }
+
+    /// Table II from Pusher runs: each cell at the plan's budget beside the paper's, a cell
+    /// with no runs as "–", the paired test against full AWET; a run at another budget, or with
+    /// an override the paper's cell does not have, stays out of the table.
+    #[test]
+    fn ablation_tables_from_a_ledger() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let base = "algo = \"td3\"\npreset = \"reference\"\n[awet]\nenabled = true\n[online]\nepisodes = 1000\n";
+        let demos20 = format!("{base}[demos]\ncount = 20\n");
+        let mut records = Vec::new();
+        for (seed, (full, few)) in [(0.2, 0.5), (0.3, 0.6), (0.1, 0.4)].into_iter().enumerate() {
+            records.push(record(dir.path(), "p-awet", seed as u64, full, base, 1000, ""));
+            records.push(record(dir.path(), "p-demos20", seed as u64, few, &demos20, 1000, ""));
+            // The same agents at another budget, and with an extra override.
+            records.push(record(dir.path(), "p-demos20-500", seed as u64, 0.9, &demos20.replace("1000", "500"), 500, ""));
+            let mut other = record(dir.path(), "p-awet-tn0", seed as u64, 0.9, base, 1000, "");
+            other.overrides.push("online.target_noise=0".into());
+            records.push(other);
+        }
+        for r in &mut records {
+            r.task = "pusher".into();
+        }
+        let md = render(Path::new("ledger.jsonl"), &records, None).expect("render");
+        assert!(
+            md.contains("| Pusher | 50.0 ± 10.0% (3) · paper 50.7% | – · paper 64.3% | – · paper 68.1% | – · paper 69.6% | 20.0 ± 10.0% (3) · paper 85% |"),
+            "{md}"
+        );
+        assert!(md.contains("Against full AWET: 20: +30.0 points over 3 seeds, W+ = 6, p = 0.250."), "{md}");
+        assert!(md.contains("| Pusher | – · paper 70.8% | – · paper 64.9% | – · paper 55.4% | 20.0 ± 10.0% (3) · paper 85% | – · paper 70.2% |"), "{md}");
+        assert!(!md.contains("By mean: Pusher"), "a row with cells missing is not ordered: {md}");
     }
 
     #[test]
