@@ -33,6 +33,7 @@ fn batch(n: usize, rng: &mut impl Rng) -> Batch {
         next_obs: vals(n * OBS, rng),
         done: vec![0.0; n],
         q_e: vals(n, rng),
+        ..Batch::default()
     }
 }
 

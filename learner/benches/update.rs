@@ -25,7 +25,7 @@ const ACT: usize = 2;
 
 fn batch(rng: &mut impl Rng, n: usize) -> Batch {
     let mut v = |k: usize| (0..k).map(|_| rng.random_range(-1.0f32..1.0)).collect::<Vec<_>>();
-    Batch { len: n, obs: v(n * OBS), act: v(n * ACT), rew: v(n), next_obs: v(n * OBS), done: vec![0.0; n], q_e: v(n) }
+    Batch { len: n, obs: v(n * OBS), act: v(n * ACT), rew: v(n), next_obs: v(n * OBS), done: vec![0.0; n], q_e: v(n), ..Batch::default() }
 }
 
 /// Multiply–accumulate FLOPs (2 per MAC) of the matrix products of one update, averaged over

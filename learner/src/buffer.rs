@@ -27,6 +27,12 @@ pub struct Batch {
     pub done: Vec<f32>,
     /// `[len]`: Monte-Carlo return (expert batches only)
     pub q_e: Vec<f32>,
+    /// `[len]`: the n-step return `Σ_{i<k} γ^i r_{t+i}` ([`NStep`]; empty without it)
+    pub rew_n: Vec<f32>,
+    /// `[len, obs_dim]`: the observation after those k steps
+    pub next_obs_n: Vec<f32>,
+    /// `[len]`: `γ^k`, or 0 where the episode terminated within the k steps
+    pub disc_n: Vec<f32>,
 }
 
 impl Batch {
@@ -44,6 +50,48 @@ impl Batch {
         cat(&mut self.next_obs, &a.next_obs, &b.next_obs);
         cat(&mut self.done, &a.done, &b.done);
         cat(&mut self.q_e, &a.q_e, &b.q_e);
+        cat(&mut self.rew_n, &a.rew_n, &b.rew_n);
+        cat(&mut self.next_obs_n, &a.next_obs_n, &b.next_obs_n);
+        cat(&mut self.disc_n, &a.disc_n, &b.disc_n);
+    }
+
+    /// Whether the rows carry n-step returns ([`NStep`]).
+    pub fn has_n_step(&self) -> bool {
+        self.len > 0 && self.disc_n.len() == self.len
+    }
+}
+
+/// DDPGfD's n-step returns (Večerík et al. 2017), stored beside each transition: from row t of
+/// an episode, `k = min(n, steps left)` steps, cut at a terminal step within them; the return
+/// `R = Σ_{i<k} γ^i r_{t+i}` (summed in f64), the observation after the k-th step, and the
+/// factor `γ^k` of the bootstrap there (0 when the episode terminated).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NStep {
+    pub n: usize,
+    pub gamma: f64,
+}
+
+impl NStep {
+    /// The config's n-step returns: `rlfd.n_step` over 1 (DDPGfD), with `online.gamma`.
+    pub fn of(cfg: &crate::config::Config) -> Option<NStep> {
+        (cfg.rlfd.n_step > 1).then_some(NStep { n: cfg.rlfd.n_step, gamma: cfg.online.gamma })
+    }
+
+    /// Row `t`'s `(R, index of its last step, γ^k or 0)` in an episode of `steps` rows whose
+    /// rewards are `rew` and whose step `j` is terminal where `done(j)`.
+    fn row<T: Scalar>(&self, t: usize, steps: usize, rew: &[T], done: impl Fn(usize) -> bool) -> (f32, usize, f32) {
+        let (mut ret, mut disc, mut j) = (0.0f64, 1.0f64, t);
+        loop {
+            ret += disc * rew[j].to_f32() as f64;
+            disc *= self.gamma;
+            if done(j) {
+                return (ret as f32, j, 0.0);
+            }
+            if j + 1 == steps || j + 1 - t == self.n {
+                return (ret as f32, j, disc as f32);
+            }
+            j += 1;
+        }
     }
 }
 
@@ -86,6 +134,10 @@ struct Store {
     next_obs: Vec<f32>,
     done: Vec<f32>,
     q_e: Vec<f32>,
+    /// [`NStep`]'s columns (empty without it).
+    rew_n: Vec<f32>,
+    next_obs_n: Vec<f32>,
+    disc_n: Vec<f32>,
 }
 
 impl Store {
@@ -99,7 +151,24 @@ impl Store {
             next_obs: Vec::with_capacity(n * obs_dim),
             done: Vec::with_capacity(n),
             q_e: Vec::with_capacity(n),
+            rew_n: Vec::new(),
+            next_obs_n: Vec::new(),
+            disc_n: Vec::new(),
         }
+    }
+
+    fn has_n_step(&self) -> bool {
+        !self.disc_n.is_empty()
+    }
+
+    /// Writes row `i`'s n-step columns.
+    fn put_n_step<T: Scalar>(&mut self, i: usize, ret: f32, next_obs: &[T], disc: f32) {
+        let o = self.obs_dim;
+        self.rew_n[i] = ret;
+        for (d, s) in self.next_obs_n[i * o..(i + 1) * o].iter_mut().zip(next_obs) {
+            *d = s.to_f32();
+        }
+        self.disc_n[i] = disc;
     }
 
     fn copy_row(&self, i: usize, out: &mut Batch, k: usize) {
@@ -110,6 +179,11 @@ impl Store {
         out.rew[k] = self.rew[i];
         out.done[k] = self.done[i];
         out.q_e[k] = self.q_e.get(i).copied().unwrap_or(0.0);
+        if self.has_n_step() {
+            out.rew_n[k] = self.rew_n[i];
+            out.next_obs_n[k * o..(k + 1) * o].copy_from_slice(&self.next_obs_n[i * o..(i + 1) * o]);
+            out.disc_n[k] = self.disc_n[i];
+        }
     }
 
     fn sample_into(&self, len: usize, rng: &mut impl Rng, n: usize, out: &mut Batch) {
@@ -120,6 +194,10 @@ impl Store {
         out.rew.resize(n, 0.0);
         out.done.resize(n, 0.0);
         out.q_e.resize(n, 0.0);
+        let m = if self.has_n_step() { n } else { 0 };
+        out.rew_n.resize(m, 0.0);
+        out.next_obs_n.resize(m * self.obs_dim, 0.0);
+        out.disc_n.resize(m, 0.0);
         for k in 0..n {
             self.copy_row(rng.random_range(0..len), out, k);
         }
@@ -177,6 +255,27 @@ impl ExpertBuffer {
         ExpertBuffer { store, episodes }
     }
 
+    /// D_E with [`NStep`]'s columns, each demonstration's rows as one episode.
+    pub fn with_n_step(mut self, ns: NStep) -> Self {
+        let (st, o) = (&self.store, self.store.obs_dim);
+        let rows = st.rew.len();
+        let (mut rew_n, mut next_obs_n, mut disc_n) = (vec![0.0; rows], vec![0.0; rows * o], vec![0.0; rows]);
+        let mut start = 0;
+        for ep in &self.episodes {
+            let steps = ep.len() / o.max(1);
+            let (rew, done) = (&st.rew[start..start + steps], &st.done[start..start + steps]);
+            for t in 0..steps {
+                let (ret, last, disc) = ns.row(t, steps, rew, |j| done[j] != 0.0);
+                let (i, l) = (start + t, start + last);
+                (rew_n[i], disc_n[i]) = (ret, disc);
+                next_obs_n[i * o..(i + 1) * o].copy_from_slice(&st.next_obs[l * o..(l + 1) * o]);
+            }
+            start += steps;
+        }
+        (self.store.rew_n, self.store.next_obs_n, self.store.disc_n) = (rew_n, next_obs_n, disc_n);
+        self
+    }
+
     pub fn len(&self) -> usize {
         self.store.rew.len()
     }
@@ -208,6 +307,7 @@ pub struct AgentBuffer {
     /// Next slot to write.
     head: usize,
     len: usize,
+    n_step: Option<NStep>,
 }
 
 impl AgentBuffer {
@@ -218,7 +318,25 @@ impl AgentBuffer {
         store.act.resize(capacity * act_dim, 0.0);
         store.rew.resize(capacity, 0.0);
         store.done.resize(capacity, 0.0);
-        AgentBuffer { store, capacity, head: 0, len: 0 }
+        AgentBuffer { store, capacity, head: 0, len: 0, n_step: None }
+    }
+
+    /// D_A as `cfg` asks: `online.buffer_size` transitions, with [`NStep`]'s columns where
+    /// `rlfd.n_step` is over 1.
+    pub fn for_config(cfg: &crate::config::Config, obs_dim: usize, act_dim: usize) -> Self {
+        let d_a = AgentBuffer::new(obs_dim, act_dim, cfg.online.buffer_size);
+        match NStep::of(cfg) {
+            Some(ns) => d_a.with_n_step(ns),
+            None => d_a,
+        }
+    }
+
+    /// D_A with [`NStep`]'s columns, written by [`AgentBuffer::push_rollout`].
+    pub fn with_n_step(mut self, ns: NStep) -> Self {
+        let (c, o) = (self.capacity, self.store.obs_dim);
+        (self.store.rew_n, self.store.next_obs_n, self.store.disc_n) = (vec![0.0; c], vec![0.0; c * o], vec![0.0; c]);
+        self.n_step = Some(ns);
+        self
     }
 
     pub fn len(&self) -> usize {
@@ -243,6 +361,11 @@ impl AgentBuffer {
         }
         self.store.rew[i] = rew.to_f32();
         self.store.done[i] = done as u8 as f32;
+        if let Some(ns) = self.n_step {
+            // A transition alone: its 1-step return ([`AgentBuffer::push_rollout`] writes the n-step one).
+            let disc = if done { 0.0 } else { ns.gamma as f32 };
+            self.store.put_n_step(i, rew.to_f32(), next_obs, disc);
+        }
         self.head = (self.head + 1) % self.capacity;
         self.len = (self.len + 1).min(self.capacity);
     }
@@ -254,7 +377,12 @@ impl AgentBuffer {
         let (o, a) = (self.store.obs_dim, self.store.act_dim);
         for t in 0..r.steps {
             let done = last_done && t + 1 == r.steps;
+            let slot = self.head;
             self.push(&r.obs[t * o..(t + 1) * o], &r.act[t * a..(t + 1) * a], r.rew[t], &r.next_obs[t * o..(t + 1) * o], done);
+            if let Some(ns) = self.n_step {
+                let (ret, last, disc) = ns.row(t, r.steps, r.rew, |j| last_done && j + 1 == r.steps);
+                self.store.put_n_step(slot, ret, &r.next_obs[last * o..(last + 1) * o], disc);
+            }
         }
     }
 
@@ -291,11 +419,17 @@ impl Store {
         if !self.q_e.is_empty() {
             t.put_f32(format!("{prefix}/q_e"), &[rows], &self.q_e[..rows]);
         }
+        if self.has_n_step() {
+            t.put_f32(format!("{prefix}/rew_n"), &[rows], &self.rew_n[..rows]);
+            t.put_f32(format!("{prefix}/next_obs_n"), &[rows, o], &self.next_obs_n[..rows * o]);
+            t.put_f32(format!("{prefix}/disc_n"), &[rows], &self.disc_n[..rows]);
+        }
     }
 
     /// `rows` rows of what [`Store::save`] wrote into the start of this store's columns
     /// (which must hold that many), checking every length.
-    fn load(&mut self, t: &Tensors, prefix: &str, rows: usize, q_e: bool) -> Result<(), CheckpointError> {
+    /// With `n_step`, [`NStep`]'s columns too.
+    fn load(&mut self, t: &Tensors, prefix: &str, rows: usize, q_e: bool, n_step: bool) -> Result<(), CheckpointError> {
         let (o, a) = (self.obs_dim, self.act_dim);
         let fill = |name: &str, dst: &mut Vec<f32>, width: usize| -> Result<(), CheckpointError> {
             let v = t.f32_len(&format!("{prefix}/{name}"), rows * width)?;
@@ -312,6 +446,11 @@ impl Store {
         fill("done", &mut self.done, 1)?;
         if q_e {
             fill("q_e", &mut self.q_e, 1)?;
+        }
+        if n_step {
+            fill("rew_n", &mut self.rew_n, 1)?;
+            fill("next_obs_n", &mut self.next_obs_n, o)?;
+            fill("disc_n", &mut self.disc_n, 1)?;
         }
         Ok(())
     }
@@ -345,7 +484,7 @@ impl AgentBuffer {
         if ring.len > self.capacity || ring.head >= self.capacity.max(1) || (ring.len < self.capacity && ring.head != ring.len) {
             return Err(CheckpointError::field("d_a", format!("head {} and length {} do not fit a ring of {}", ring.head, ring.len, self.capacity)));
         }
-        self.store.load(t, "d_a", ring.len, false)?;
+        self.store.load(t, "d_a", ring.len, false, self.n_step.is_some())?;
         (self.head, self.len) = (ring.head, ring.len);
         Ok(())
     }
@@ -361,12 +500,12 @@ impl ExpertBuffer {
         }
     }
 
-    /// D_E as [`ExpertBuffer::save`] wrote it.
-    pub fn load(t: &Tensors, obs_dim: usize, act_dim: usize) -> Result<Self, CheckpointError> {
+    /// D_E as [`ExpertBuffer::save`] wrote it; with `n_step`, its n-step columns too.
+    pub fn load(t: &Tensors, obs_dim: usize, act_dim: usize, n_step: bool) -> Result<Self, CheckpointError> {
         let (shape, _) = t.f32("d_e/rew")?;
         let rows = shape.first().copied().unwrap_or(0);
         let mut store = Store::with_capacity(obs_dim, act_dim, rows);
-        store.load(t, "d_e", rows, true)?;
+        store.load(t, "d_e", rows, true, n_step)?;
         let episodes = t.names_under("d_e/episodes/").map(|name| t.f64(name).map(|(_, v)| v)).collect::<Result<Vec<_>, _>>()?;
         Ok(ExpertBuffer { store, episodes })
     }
@@ -443,5 +582,94 @@ mod tests {
         assert_eq!((&x.obs, &x.act, &x.rew, &x.next_obs, &x.done), (&y.obs, &y.act, &y.rew, &y.next_obs, &y.done));
         assert_eq!(y.obs[..steps * o], obs[..]);
         assert_eq!(y.done[..steps], [0.0, 0.0, 1.0]);
+    }
+
+    impl ExpertBuffer {
+        fn without_n_step(mut self) -> Self {
+            (self.store.rew_n, self.store.next_obs_n, self.store.disc_n) = (Vec::new(), Vec::new(), Vec::new());
+            self
+        }
+    }
+
+    /// n-step returns by hand: rewards 1, 2, 3, 4, γ = 0.5, n = 2. Each row sums its next two
+    /// rewards, bootstraps from the observation after them with γ² (0 past the terminal last
+    /// step), and rows near the end take what is left; the ring's rows, a batch sampled from
+    /// them and D_E's rows (two episodes, never summed across their boundary) agree.
+    #[test]
+    fn n_step_returns_by_hand() {
+        let ns = NStep { n: 2, gamma: 0.5 };
+        let (rew, next_obs) = ([1.0f32, 2.0, 3.0, 4.0], [10.0f32, 20.0, 30.0, 40.0]);
+        let rows = Rows { steps: 4, obs: &[0.0f32, 10.0, 20.0, 30.0], act: &[0.0f32; 4], rew: &rew, next_obs: &next_obs };
+        for (last_done, want_disc) in [(true, [0.25, 0.25, 0.0, 0.0]), (false, [0.25, 0.25, 0.25, 0.5])] {
+            let mut b = AgentBuffer::new(1, 1, 10).with_n_step(ns);
+            b.push_rollout(rows, last_done);
+            assert_eq!(b.store.rew_n[..4], [2.0, 3.5, 5.0, 4.0]);
+            assert_eq!(b.store.next_obs_n[..4], [20.0, 30.0, 40.0, 40.0]);
+            assert_eq!(b.store.disc_n[..4], want_disc);
+            let mut batch = Batch::default();
+            b.sample_into(&mut rand_chacha::ChaCha8Rng::seed_from_u64(0), 50, &mut batch);
+            assert!(batch.has_n_step());
+            for k in 0..50 {
+                let t = (batch.obs[k] / 10.0) as usize;
+                assert_eq!((batch.rew_n[k], batch.next_obs_n[k], batch.disc_n[k]), (b.store.rew_n[t], b.store.next_obs_n[t], b.store.disc_n[t]));
+            }
+        }
+        // A transition pushed alone carries its 1-step return; without NStep, batches carry none.
+        let mut b = AgentBuffer::new(1, 1, 4).with_n_step(ns);
+        b.push(&[0.0f32], &[0.0], 3.0, &[7.0], false);
+        assert_eq!((b.store.rew_n[0], b.store.next_obs_n[0], b.store.disc_n[0]), (3.0, 7.0, 0.5));
+        let mut plain = AgentBuffer::new(1, 1, 4);
+        plain.push_rollout(rows, true);
+        let mut batch = Batch::default();
+        plain.sample_into(&mut rand_chacha::ChaCha8Rng::seed_from_u64(0), 8, &mut batch);
+        assert!(!batch.has_n_step() && batch.rew_n.is_empty());
+
+        // D_E: episodes of 3 and 2 steps, the second's last step terminal.
+        let mut store = Store::with_capacity(1, 1, 5);
+        store.obs = vec![0.0, 1.0, 2.0, 5.0, 6.0];
+        store.next_obs = vec![1.0, 2.0, 3.0, 6.0, 7.0];
+        store.act = vec![0.0; 5];
+        store.rew = vec![1.0, 2.0, 3.0, 4.0, 5.0];
+        store.done = vec![0.0, 0.0, 0.0, 0.0, 1.0];
+        store.q_e = vec![0.0; 5];
+        let d_e = ExpertBuffer { store, episodes: vec![vec![0.0, 1.0, 2.0], vec![5.0, 6.0]] }.with_n_step(ns);
+        assert_eq!(d_e.store.rew_n, [2.0, 3.5, 3.0, 6.5, 5.0]);
+        assert_eq!(d_e.store.next_obs_n, [2.0, 3.0, 3.0, 7.0, 7.0]);
+        assert_eq!(d_e.store.disc_n, [0.25, 0.25, 0.5, 0.0, 0.0]);
+    }
+
+    /// The n-step columns survive a checkpoint, and a buffer that needs them refuses one
+    /// without them (naming the tensor) rather than training on zeros.
+    #[test]
+    fn n_step_columns_round_trip_a_checkpoint() {
+        let ns = NStep { n: 3, gamma: 0.9 };
+        let rows = Rows { steps: 4, obs: &[0.0f32, 1.0, 2.0, 3.0], act: &[0.5f32; 4], rew: &[-1.0f32, -2.0, -3.0, -4.0], next_obs: &[1.0f32, 2.0, 3.0, 4.0] };
+        let mut b = AgentBuffer::new(1, 1, 6).with_n_step(ns);
+        b.push_rollout(rows, false);
+        let mut t = Tensors::default();
+        let ring = b.save(&mut t);
+        let mut back = AgentBuffer::new(1, 1, 6).with_n_step(ns);
+        back.load(&t, ring).expect("load");
+        let (x, y) = (&b.store, &back.store);
+        assert_eq!((&x.rew_n[..4], &x.next_obs_n[..4], &x.disc_n[..4]), (&y.rew_n[..4], &y.next_obs_n[..4], &y.disc_n[..4]));
+        let mut t1 = Tensors::default();
+        let mut one = AgentBuffer::new(1, 1, 6);
+        one.push_rollout(rows, false);
+        let ring = one.save(&mut t1);
+        let err = AgentBuffer::new(1, 1, 6).with_n_step(ns).load(&t1, ring).expect_err("no n-step columns");
+        assert!(err.to_string().contains("d_a/rew_n"), "{err}");
+        // D_E the same way.
+        let mut store = Store::with_capacity(1, 1, 3);
+        (store.obs, store.next_obs, store.act) = (vec![0.0, 1.0, 2.0], vec![1.0, 2.0, 3.0], vec![0.0; 3]);
+        (store.rew, store.done, store.q_e) = (vec![-1.0, -2.0, -3.0], vec![0.0; 3], vec![0.0; 3]);
+        let d_e = ExpertBuffer { store, episodes: vec![vec![0.0, 1.0, 2.0]] }.with_n_step(ns);
+        let mut t = Tensors::default();
+        d_e.save(&mut t);
+        let back = ExpertBuffer::load(&t, 1, 1, true).expect("load");
+        assert_eq!((&back.store.rew_n, &back.store.next_obs_n, &back.store.disc_n), (&d_e.store.rew_n, &d_e.store.next_obs_n, &d_e.store.disc_n));
+        let mut t2 = Tensors::default();
+        ExpertBuffer { store: d_e.store.clone(), episodes: d_e.episodes.clone() }.without_n_step().save(&mut t2);
+        let err = ExpertBuffer::load(&t2, 1, 1, true).expect_err("no n-step columns");
+        assert!(err.to_string().contains("d_e/rew_n"), "{err}");
     }
 }

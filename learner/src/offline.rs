@@ -15,7 +15,7 @@ use rand_chacha::ChaCha8Rng;
 use tracing::{debug, info};
 
 use crate::agent::{Agent, InputScale};
-use crate::buffer::ExpertBuffer;
+use crate::buffer::{ExpertBuffer, NStep};
 use crate::config::{Config, ObsNorm, Rlfd};
 use crate::error::TrainError;
 
@@ -141,6 +141,10 @@ fn rlfd_offline_stage(
     }
     let set = load_or_record_demos(cfg)?;
     let d_e = ExpertBuffer::new(&set, cfg.demos.count, cfg.online.gamma, cfg.online.q_e_tail, rng);
+    let d_e = match NStep::of(cfg) {
+        Some(ns) => d_e.with_n_step(ns),
+        None => d_e,
+    };
     scale_inputs(cfg, agent, &d_e);
     info!("D_E: {} transitions from {} demos in the replay buffer", d_e.len(), cfg.demos.count);
     let t0 = Instant::now();

@@ -8,7 +8,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::agent::{Agent, AgentState, RngState};
-use crate::buffer::{AgentBuffer, ExpertBuffer, RingState};
+use crate::buffer::{AgentBuffer, ExpertBuffer, NStep, RingState};
 use crate::checkpoint::Tensors;
 use crate::config::Config;
 use crate::error::TrainError;
@@ -82,7 +82,7 @@ impl Core {
         agent.load_state(tensors, &self.agent)?;
         *rng = self.rng.restore("rng")?;
         d_a.load(tensors, self.d_a)?;
-        let expert = self.expert.then(|| ExpertBuffer::load(tensors, d_a.obs_dim(), d_a.act_dim())).transpose()?;
+        let expert = self.expert.then(|| ExpertBuffer::load(tensors, d_a.obs_dim(), d_a.act_dim(), NStep::of(cfg).is_some())).transpose()?;
         let out = RunDir::reopen(cfg, run_dir, &self.position)?;
         Ok((out, Offline { expert, threshold: self.s_th, seconds: self.offline_seconds }))
     }

@@ -118,7 +118,7 @@ pub fn run(cfg: &Config, run_dir: &Path, resume: bool, shutdown: &Shutdown) -> R
     let (obs_dim, act_dim) = (spec.obs_dim, spec.act_dim());
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let mut agent = Agent::new(cfg, obs_dim, act_dim);
-    let mut d_a = AgentBuffer::new(obs_dim, act_dim, cfg.online.buffer_size);
+    let mut d_a = AgentBuffer::for_config(cfg, obs_dim, act_dim);
     let t = cfg.online.episode_steps;
     // On a terminal: a progress bar (the log prints above it); elsewhere the log's lines.
     let bar = awet_common::cli::progress_bar(cfg.online.episodes as u64, "{msg} [{bar:30}] {pos}/{len} kept, {elapsed}, ETA {eta}");

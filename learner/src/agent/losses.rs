@@ -24,6 +24,8 @@ pub(super) struct CriticInputs {
     pub(super) a_a: Tensor<2>,
     pub(super) y: Tensor<2>,
     pub(super) expert: Option<(Tensor<2>, Tensor<2>, Tensor<2>)>,
+    /// DDPGfD's n-step target on B_A and the weight λ1 of its loss, added to the 1-step loss.
+    pub(super) y_n: Option<(Tensor<2>, f64)>,
 }
 
 /// One critic's forward passes: its TD loss on B_A, its Monte-Carlo loss on B_E (with AWET)
@@ -116,7 +118,11 @@ pub(super) fn actor_share_grads(actor: &Actor, loss: Tensor<1>) -> (f64, Gradien
 pub(super) fn critic_pass(critic: &Critic, x: &CriticInputs) -> CriticPass {
     let q_a = critic.forward(x.s_a.clone(), x.a_a.clone());
     let q_mean_a = scalar(q_a.clone().mean());
-    let l_ba = (q_a - x.y.clone()).square().mean();
+    let l_ba = (q_a.clone() - x.y.clone()).square().mean();
+    let l_ba = match &x.y_n {
+        Some((y_n, w)) => l_ba + (q_a - y_n.clone()).square().mean().mul_scalar(*w),
+        None => l_ba,
+    };
     let (l_be, q_mean_e) = match &x.expert {
         Some((s_e, a_e, q_e)) => {
             let q = critic.forward(s_e.clone(), a_e.clone());

@@ -367,6 +367,7 @@ impl Agent {
             a_a: self.actions(agent, dev),
             y: y.clone(),
             expert: expert.map(|e| (self.states(e, false, dev), self.actions(e, dev), matrix(&e.q_e, e.len, 1, dev))),
+            y_n: None,
         }
     }
 

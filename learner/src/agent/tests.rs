@@ -17,7 +17,7 @@ fn agent(algo: &str) -> Agent {
 
 fn batch(rng: &mut impl Rng, n: usize) -> Batch {
     let mut v = |k: usize| (0..k).map(|_| rng.random_range(-1.0f32..1.0)).collect::<Vec<_>>();
-    Batch { len: n, obs: v(n * 10), act: v(n * 2), rew: v(n), next_obs: v(n * 10), done: vec![0.0; n], q_e: v(n) }
+    Batch { len: n, obs: v(n * 10), act: v(n * 2), rew: v(n), next_obs: v(n * 10), done: vec![0.0; n], q_e: v(n), ..Batch::default() }
 }
 
 #[test]
@@ -403,4 +403,33 @@ fn dense_state_survives_a_checkpoint() {
     a.burn_current();
     assert!(a.dense.is_none());
     assert_eq!(a.policy().layers, policy.layers);
+}
+
+/// DDPGfD's n-step loss is added to the 1-step loss with weight λ1: rows whose n-step columns
+/// repeat their 1-step transition (R = r, s_{t+k} = s', γ^k = γ) give (1 + λ1) times the
+/// 1-step loss of an agent without it, from the same networks; and the n-step target is what
+/// trains the critic (rows whose n-step return is shifted move the loss).
+#[test]
+fn ddpgfd_adds_the_n_step_loss() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/configs/reacher.toml");
+    let cfg = |n: usize| {
+        let o = ["algo=\"ddpg\"".to_owned(), "awet.enabled=false".into(), "rlfd.method=\"ddpgfd\"".into(), "network.hidden=[16, 16]".into(), format!("rlfd.n_step={n}"), "rlfd.n_step_weight=0.5".into()];
+        Config::load(&path, &o).unwrap_or_else(|e| panic!("{e}"))
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let plain = batch(&mut rng, 20);
+    let mut with_n = plain.clone();
+    let gamma = cfg(1).online.gamma as f32;
+    with_n.rew_n = plain.rew.clone();
+    with_n.next_obs_n = plain.next_obs.clone();
+    with_n.disc_n = plain.done.iter().map(|d| gamma * (1.0 - d)).collect();
+    let empty = Batch::default();
+    let (mut one, mut n) = (Agent::new(&cfg(1), 10, 2), Agent::new(&cfg(3), 10, 2));
+    let l1 = one.update(&plain, &empty).critic_loss[0];
+    let ln = n.update(&with_n, &empty).critic_loss[0];
+    assert!((ln - 1.5 * l1).abs() <= 1e-5 * l1.abs().max(1.0), "{ln} against 1.5 × {l1}");
+    let mut shifted = with_n.clone();
+    shifted.rew_n.iter_mut().for_each(|r| *r += 1.0);
+    let ls = Agent::new(&cfg(3), 10, 2).update(&shifted, &empty).critic_loss[0];
+    assert!((ls - ln).abs() > 1e-3, "a shifted n-step return leaves the loss at {ls}");
 }

@@ -49,11 +49,20 @@ impl Agent {
             }
         };
 
+        // DDPGfD's n-step target (Večerík et al. 2017), where the rows carry n-step returns:
+        // `R + γ^k Q'(s_{t+k}, μ'(s_{t+k}))`, `γ^k` 0 past a terminal step.
+        let y_n = (self.cfg.algo == Algo::Ddpg && agent.has_n_step()).then(|| {
+            let s_n = self.state_rows(&agent.next_obs_n, 0..n_a, &plain);
+            let q_n = self.critic1_target.forward(s_n.clone(), self.actor_target.forward(s_n));
+            (matrix(&agent.rew_n, n_a, 1, &plain) + matrix(&agent.disc_n, n_a, 1, &plain) * q_n, self.cfg.rlfd.n_step_weight)
+        });
+
         // Each critic's forward passes, side by side if `parallel`. Every critic gets its own
         // input tensors, so the two autodiff graphs share no node and neither waits on the
         // other's lock.
         let expert_rows = aw.enabled.then_some(expert);
-        let in1 = self.critic_inputs(agent, expert_rows, &y);
+        let mut in1 = self.critic_inputs(agent, expert_rows, &y);
+        in1.y_n = y_n;
         let in2 = twin.then(|| self.critic_inputs(agent, expert_rows, &y));
         let s_a = in1.s_a.clone();
         let (p1, p2) = match &in2 {

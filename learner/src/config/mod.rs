@@ -358,6 +358,29 @@ pub struct RlfdConfig {
     /// AWAC: how the weights are formed from `A / λ` (optional; `softmax`).
     #[serde(default, skip_serializing_if = "AwacWeights::is_softmax")]
     pub awac_weights: AwacWeights,
+    /// DDPGfD: n of Večerík et al.'s n-step return loss, added to the 1-step loss with weight
+    /// [`RlfdConfig::n_step_weight`] (optional; 1: the 1-step loss alone).
+    #[serde(default = "one_step", skip_serializing_if = "is_one_step")]
+    pub n_step: usize,
+    /// DDPGfD: λ1, the weight of the n-step loss (optional; 1).
+    #[serde(default = "unit_weight", skip_serializing_if = "is_unit_weight")]
+    pub n_step_weight: f64,
+}
+
+fn one_step() -> usize {
+    1
+}
+
+fn is_one_step(n: &usize) -> bool {
+    *n == 1
+}
+
+fn unit_weight() -> f64 {
+    1.0
+}
+
+fn is_unit_weight(w: &f64) -> bool {
+    *w == 1.0
 }
 
 /// AWAC's advantage weights from `A / λ` over a batch of `B` rows.
@@ -563,6 +586,11 @@ impl Config {
         }
         check(r.bc_weight >= 0.0 && r.bc_weight.is_finite(), "rlfd.bc_weight", ">= 0", r.bc_weight)?;
         check(r.awac_lambda > 0.0 && r.awac_lambda.is_finite(), "rlfd.awac_lambda", "positive", r.awac_lambda)?;
+        check((1..=on.episode_steps).contains(&r.n_step), "rlfd.n_step", "between 1 and online.episode_steps", r.n_step)?;
+        check(r.n_step_weight >= 0.0 && r.n_step_weight.is_finite(), "rlfd.n_step_weight", ">= 0", r.n_step_weight)?;
+        if r.n_step > 1 && (r.method != Rlfd::Ddpgfd || self.algo != Algo::Ddpg) {
+            return Err(format!("rlfd.n_step = {} is DDPGfD's n-step loss: it needs rlfd.method = \"ddpgfd\" and algo = \"ddpg\"", r.n_step));
+        }
         check(self.eval.every > 0, "eval.every", "positive", self.eval.every)?;
         check(self.eval.episodes > 0, "eval.episodes", "positive", self.eval.episodes)?;
         let sv = &self.service;
@@ -598,6 +626,8 @@ fn fill_optional(value: &mut toml::Table) {
     put(Some("service"), "idle_warn_s", Some(toml::Value::Integer(default_idle_warn_s() as i64)));
     put(Some("awet"), "q_norm", toml::Value::try_from(QNorm::default()).ok());
     put(Some("rlfd"), "awac_weights", toml::Value::try_from(AwacWeights::default()).ok());
+    put(Some("rlfd"), "n_step", Some(toml::Value::Integer(1)));
+    put(Some("rlfd"), "n_step_weight", Some(toml::Value::Float(1.0)));
     put(Some("network"), "update", toml::Value::try_from(UpdatePath::default()).ok());
 }
 

@@ -65,6 +65,19 @@ fn overrides_and_validation() {
     assert!(e.contains("unknown variant `max`") && e.contains("awet.q_norm"), "{e}");
     let e = load_with(&["online.q_e_tail=\"hold\"", "online.gamma=1.0"]).err().unwrap_or_default();
     assert!(e.ends_with("online.gamma must be under 1 with online.q_e_tail = \"hold\", got 1"), "{e}");
+    let ddpgfd = ["awet.enabled=false", "rlfd.method=\"ddpgfd\"", "algo=\"ddpg\""];
+    let c = load_with(&[&ddpgfd[..], &["rlfd.n_step=10"]].concat()).expect("valid");
+    assert_eq!((c.rlfd.n_step, c.rlfd.n_step_weight), (10, 1.0));
+    let e = load_with(&[&ddpgfd[..], &["rlfd.n_step=0"]].concat()).err().unwrap_or_default();
+    assert!(e.ends_with("rlfd.n_step must be between 1 and online.episode_steps, got 0"), "{e}");
+    let e = load_with(&[&ddpgfd[..], &["rlfd.n_step=51"]].concat()).err().unwrap_or_default();
+    assert!(e.ends_with("rlfd.n_step must be between 1 and online.episode_steps, got 51"), "{e}");
+    let e = load_with(&[&ddpgfd[..], &["rlfd.n_step_weight=-1"]].concat()).err().unwrap_or_default();
+    assert!(e.ends_with("rlfd.n_step_weight must be >= 0, got -1"), "{e}");
+    let e = load_with(&["rlfd.n_step=5"]).err().unwrap_or_default();
+    assert!(e.ends_with("rlfd.n_step = 5 is DDPGfD's n-step loss: it needs rlfd.method = \"ddpgfd\" and algo = \"ddpg\""), "{e}");
+    let e = load_with(&["awet.enabled=false", "rlfd.method=\"ddpgfd\"", "algo=\"td3\"", "rlfd.n_step=5"]).err().unwrap_or_default();
+    assert!(e.contains("it needs rlfd.method = \"ddpgfd\" and algo = \"ddpg\""), "{e}");
 }
 
 /// What `--print-config` writes (the text every run's hash is taken of) loads back to the

@@ -172,7 +172,7 @@ impl State {
             start,
             assignment: None,
             phase: Phase::PretrainCritic,
-            d_a: AgentBuffer::new(obs_dim, act_dim, cfg.online.buffer_size),
+            d_a: AgentBuffer::for_config(cfg, obs_dim, act_dim),
             expert_len: 0,
             episodes_kept: 0,
             episodes_discarded: 0,
