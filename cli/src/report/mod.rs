@@ -457,10 +457,31 @@ fn early_termination(md: &mut String, gs: &[Group<'_>]) {
     }
     let mut tasks: Vec<&str> = with_et.iter().map(|(g, _)| g.task.as_str()).collect();
     tasks.dedup();
+    // The runs' discards on `task`, of one base or of all.
+    let runs = |task: &str, algo: Option<&str>| -> Vec<Option<u64>> {
+        with_et.iter().filter(|(g, _)| g.task == task && algo.is_none_or(|a| g.agent.as_ref().is_some_and(|x| x.algo == a))).flat_map(|(_, d)| d.iter().copied()).collect()
+    };
+    let none = |runs: &[Option<u64>]| !runs.is_empty() && runs.iter().all(|d| *d == Some(0));
     for task in tasks {
-        let runs: Vec<Option<u64>> = with_et.iter().filter(|(g, _)| g.task == task).flat_map(|(_, d)| d.iter().copied()).collect();
-        if !runs.is_empty() && runs.iter().all(|d| *d == Some(0)) {
-            let _ = writeln!(md, "\nOn {task}, ET discarded no episode in any of its {} runs with ET on: there, the rows without ET differ from those with it by the runs' chance, not by ET.", runs.len());
+        let all = runs(task, None);
+        if none(&all) {
+            let _ = writeln!(md, "\nOn {task}, ET discarded no episode in any of its {} runs with ET on: there, the rows without ET differ from those with it by the runs' chance, not by ET.", all.len());
+            continue;
+        }
+        // Where it fired on some base, the bases on which it never did.
+        let mut algos: Vec<&str> = with_et.iter().filter(|(g, _)| g.task == task).filter_map(|(g, _)| g.agent.as_ref().map(|a| a.algo.as_str())).collect();
+        algos.sort_unstable();
+        algos.dedup();
+        for algo in algos {
+            let of_base = runs(task, Some(algo));
+            if none(&of_base) {
+                let base = algo.to_uppercase();
+                let _ = writeln!(
+                    md,
+                    "\nOn {task} with the {base} base, ET discarded no episode in any of its {} runs with ET on: it did not change those runs, and a {base} row without ET differs from them by the runs' chance only.",
+                    of_base.len()
+                );
+            }
         }
     }
 }
@@ -582,6 +603,14 @@ mod tests {
         let md = render(Path::new("ledger.jsonl"), &records, None).expect("render");
         assert!(md.contains("| reacher | r-awet | 10 | 0: 0, 1: 10 | 33.3% |"), "{md}");
         assert!(!md.contains("ET discarded no episode"), "{md}");
+        // ET fired with one base and never with the other: said of that base only.
+        let ddpg = config.replace("\"td3\"", "\"ddpg\"");
+        let mut records = records;
+        records.push(record(dir.path(), "r-awet-ddpg", 0, 0.5, &ddpg, 10, ""));
+        write(&records[2], 0);
+        let md = render(Path::new("ledger.jsonl"), &records, None).expect("render");
+        assert!(md.contains("On reacher with the DDPG base, ET discarded no episode in any of its 1 runs with ET on"), "{md}");
+        assert!(!md.contains("with the TD3 base"), "{md}");
     }
 
     #[test]
