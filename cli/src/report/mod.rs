@@ -691,6 +691,37 @@ mod tests {
     }
 
     #[test]
+    fn table_one_per_budget() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let awet = |n: u64| format!("algo = \"td3\"\npreset = \"paper\"\n[awet]\nenabled = true\n[online]\nepisodes = {n}\n");
+        let scratch = "algo = \"td3\"\npreset = \"paper\"\n[awet]\nenabled = false\n[online]\nepisodes = 2000\n";
+        let awac = "algo = \"sac\"\npreset = \"paper\"\n[awet]\nenabled = false\n[rlfd]\nmethod = \"awac\"\n[online]\nepisodes = 1000\n";
+        let mut records = Vec::new();
+        for seed in 0..10u64 {
+            records.push(record(dir.path(), "r-awet-2000", seed, 1.0, &awet(2000), 2000, ""));
+            records.push(record(dir.path(), "r-td3-2000", seed, 0.5 + 0.01 * seed as f64, scratch, 2000, ""));
+        }
+        for seed in 0..3u64 {
+            records.push(record(dir.path(), "r-awet-1000", seed, 0.9, &awet(1000), 1000, ""));
+            records.push(record(dir.path(), "r-awac-1000", seed, 0.2 + 0.1 * seed as f64, awac, 1000, ""));
+            // A sweep's setting is not Table I's AWAC cell.
+            let mut swept = record(dir.path(), "r-awac-l01-1000", seed, 0.99, awac, 1000, "");
+            swept.overrides.push("rlfd.awac_lambda=0.1".into());
+            records.push(swept);
+        }
+        let md = render(Path::new("ledger.jsonl"), &records, None).expect("render");
+        let at = |n: &str| md.find(&format!("**Table I at {n} episodes**")).unwrap_or_else(|| panic!("no Table I at {n}: {md}"));
+        assert!(at("1000") < at("2000"), "budgets in order");
+        assert!(md.contains("| AWAC (on SAC) | – · paper 99.2% | 30.0 ± 10.0% (3) · paper 100% | – · paper 71.6% | – · paper 65.6% |"), "{md}");
+        assert!(md.contains("| AWET-TD3 | – · paper 100% | 100.0 ± 0.0% (10) · paper 100% | – · paper 85% | – · paper 88% |"), "{md}");
+        assert!(md.contains("| TD3 | – · paper 78.8% | 54.5 ± 3.0% (10) · paper 82.8% |"), "{md}");
+        assert!(md.contains("AWAC (on SAC), Reacher: -60.0 points over 3 seeds, W+ = 0, p = 0.250"), "{md}");
+        assert!(md.contains("TD3, Reacher: -45.5 points over 10 seeds, W+ = 0, p = 0.002"), "ten seeds can show it: {md}");
+        let table_1000 = &md[at("1000")..at("2000")];
+        assert!(!table_1000.contains("| TD3 |") && !table_1000.contains("| DDPG |"), "rows without a run at a budget are left out: {table_1000}");
+    }
+
+    #[test]
     fn agents_from_configs() {
         let a = Agent::from_config("algo = \"td3\"\npreset = \"reference\"\n[awet]\nenabled = true\nadvantage = \"none\"\nearly_termination = false\nclip = true\n[demos]\ncount = 20\n").expect("agent");
         assert_eq!(a.label(), "AWET-TD3 (reference), no_AA, no_ET, 20 demos");

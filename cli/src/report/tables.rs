@@ -1,5 +1,8 @@
-//! The paper's ablation tables (II–V) as the paper lays them out: our cell beside the paper's,
-//! each table's paired Wilcoxon tests against full AWET, and the order of the means.
+//! The paper's Tables I–V as the paper lays them out: our cell beside the paper's, each table's
+//! paired Wilcoxon tests against full AWET, and the order of the means.
+//!
+//! Table I (the agents on the four tasks) is drawn once per budget our runs of its agents used:
+//! the paper has it at 2000 episodes only, and our plans run it at 300 to 2000.
 //!
 //! A cell is the setting of its task, base and ablation switches at the table's budget (the
 //! plan's 1000 episodes for Tables II–IV; for Table V, per task, the budget its other bases ran
@@ -14,11 +17,14 @@ use super::{mean_std, wilcoxon, Group};
 /// The budget of Tables II–IV in `deploy/plans/ablations.toml` (half the paper's 2000).
 const ABLATION_BUDGET: u64 = 1000;
 
-/// One cell's agent: its task, base and switches, and the paper's success (%).
+/// One cell's agent: its task, base, AWET or the baseline without it (`none`, `ddpgfd`,
+/// `awac`), its switches, and the paper's success (%).
 #[derive(Clone, Copy)]
 struct Cell {
     task: &'static str,
     algo: &'static str,
+    awet: bool,
+    rlfd: &'static str,
     ablations: &'static [&'static str],
     paper: f64,
 }
@@ -33,8 +39,33 @@ struct Table {
     budget_per_task: bool,
 }
 
+/// AWET on `algo` with `ablations`.
 const fn cell(task: &'static str, algo: &'static str, ablations: &'static [&'static str], paper: f64) -> Cell {
-    Cell { task, algo, ablations, paper }
+    Cell { task, algo, awet: true, rlfd: "none", ablations, paper }
+}
+
+/// `algo` without AWET: from scratch (`rlfd` = `none`) or an RLfD baseline.
+const fn baseline(task: &'static str, algo: &'static str, rlfd: &'static str, paper: f64) -> Cell {
+    Cell { task, algo, awet: false, rlfd, ablations: AWET, paper }
+}
+
+/// Table I's columns (the paper's order) and the agents of its rows we have, with the paper's
+/// cells (spec §8). The paper's PPO and DAPG rows are not built here.
+const TASK_COLUMNS: [(&str, &str); 4] = [("pendulum", "Pendulum"), ("reacher", "Reacher"), ("pusher", "Pusher"), ("fetch_reach", "FetchReach")];
+
+fn table_one() -> Vec<(&'static str, Vec<Cell>)> {
+    let row = |label, algo, awet: bool, rlfd, paper: [f64; 4]| {
+        let cells = TASK_COLUMNS.iter().zip(paper).map(|(&(task, _), p)| if awet { cell(task, algo, AWET, p) } else { baseline(task, algo, rlfd, p) }).collect();
+        (label, cells)
+    };
+    vec![
+        row("DDPG", "ddpg", false, "none", [88.6, 91.8, 0.0, 0.0]),
+        row("TD3", "td3", false, "none", [78.8, 82.8, 0.2, 0.0]),
+        row("SAC", "sac", false, "none", [79.4, 32.4, 0.0, 0.0]),
+        row("DDPGfD (on DDPG)", "ddpg", false, "ddpgfd", [92.4, 92.5, 47.8, 5.5]),
+        row("AWAC (on SAC)", "sac", false, "awac", [99.2, 100.0, 71.6, 65.6]),
+        row("AWET-TD3", "td3", true, "none", [100.0, 100.0, 85.0, 88.0]),
+    ]
 }
 
 const AWET: &[&str] = &[];
@@ -105,18 +136,71 @@ fn tables() -> Vec<Table> {
     ]
 }
 
-fn fits(g: &Group<'_>, task: &str, algo: &str, ablations: &[&str]) -> bool {
-    g.task == task && !g.runs.is_empty() && g.agent.as_ref().is_some_and(|a| a.awet && a.algo == algo && a.ablations.iter().map(String::as_str).eq(ablations.iter().copied()))
+fn fits(g: &Group<'_>, c: &Cell) -> bool {
+    g.task == c.task
+        && !g.runs.is_empty()
+        && g.agent.as_ref().is_some_and(|a| {
+            a.awet == c.awet && a.algo == c.algo && (c.awet || a.rlfd == c.rlfd) && a.ablations.iter().map(String::as_str).eq(c.ablations.iter().copied())
+        })
 }
 
 /// The setting of a cell at `budget`: the one with the most seeds where several fit.
 fn find<'g, 'a>(gs: &'g [Group<'a>], c: &Cell, budget: u64) -> Option<&'g Group<'a>> {
-    gs.iter().filter(|g| g.episodes == budget && fits(g, c.task, c.algo, c.ablations)).max_by_key(|g| g.runs.len())
+    gs.iter().filter(|g| g.episodes == budget && fits(g, c)).max_by_key(|g| g.runs.len())
 }
 
 /// Table V's budget for `task`: the largest its other bases (DDPG, SAC) ran at.
-fn bases_budget(gs: &[Group<'_>], task: &str) -> u64 {
-    gs.iter().filter(|g| ["ddpg", "sac"].iter().any(|b| fits(g, task, b, AWET))).map(|g| g.episodes).max().unwrap_or(ABLATION_BUDGET)
+fn bases_budget(gs: &[Group<'_>], task: &'static str) -> u64 {
+    gs.iter().filter(|g| ["ddpg", "sac"].iter().any(|b| fits(g, &cell(task, b, AWET, 0.0)))).map(|g| g.episodes).max().unwrap_or(ABLATION_BUDGET)
+}
+
+/// `g`'s paired Wilcoxon test against full AWET-TD3 of its task at `budget`, as a clause
+/// naming `name`; none for AWET-TD3 itself, or without a shared seed.
+fn against_awet(gs: &[Group<'_>], g: &Group<'_>, task: &'static str, budget: u64, name: &str) -> Option<String> {
+    let full = find(gs, &cell(task, "td3", AWET, 0.0), budget)?;
+    if std::ptr::eq(g, full) {
+        return None;
+    }
+    let d = paired(g, full);
+    let (w, p, _) = wilcoxon(&d).filter(|_| !d.is_empty())?;
+    Some(format!("{name}: {:+.1} points over {} seeds, W+ = {w}, p = {p:.3}", mean_std(&d).0, d.len()))
+}
+
+/// Table I once per budget at which any of its cells has a setting.
+fn render_table_one(md: &mut String, gs: &[Group<'_>]) {
+    let rows = table_one();
+    let mut budgets: Vec<u64> = gs.iter().filter(|g| rows.iter().flat_map(|(_, cells)| cells).any(|c| fits(g, c))).map(|g| g.episodes).collect();
+    budgets.sort_unstable();
+    budgets.dedup();
+    let _ = writeln!(md, "\n### Table I as the paper lays it out\n");
+    let _ = writeln!(
+        md,
+        "One table per budget our runs of Table I's agents used; each cell: our success, mean ± sample std over seeds (seed count \
+         in brackets), then the paper's at 2000 episodes (10 runs). Rows without a run at a budget are left out; the paper's PPO \
+         and DAPG rows are not built here. Under each table: every cell's paired Wilcoxon test against AWET-TD3 of its task \
+         at that budget (exact two-sided p over the seeds both ran; with n seeds p cannot go below 2/2ⁿ: 0.25 for 3, 0.002 for 10).\n"
+    );
+    if budgets.is_empty() {
+        let _ = writeln!(md, "No run of Table I's agents is in the ledger yet.");
+    }
+    for budget in budgets {
+        let found: Vec<Vec<Option<&Group<'_>>>> = rows.iter().map(|(_, cells)| cells.iter().map(|c| find(gs, c, budget)).collect()).collect();
+        let _ = writeln!(md, "**Table I at {budget} episodes**\n");
+        let _ = writeln!(md, "| agent | {} |", TASK_COLUMNS.map(|(_, c)| c).join(" | "));
+        let _ = writeln!(md, "|---|---|---|---|---|");
+        let mut tests = Vec::new();
+        for ((label, cells), found) in rows.iter().zip(&found).filter(|(_, f)| f.iter().any(Option::is_some)) {
+            let shown: Vec<String> = cells.iter().zip(found).map(|(c, g)| format!("{} · paper {}%", g.map_or("–".to_owned(), ours), c.paper)).collect();
+            let _ = writeln!(md, "| {label} | {} |", shown.join(" | "));
+            for ((c, g), (_, col)) in cells.iter().zip(found).zip(TASK_COLUMNS) {
+                tests.extend(g.and_then(|g| against_awet(gs, g, c.task, budget, &format!("{label}, {col}"))));
+            }
+        }
+        let _ = writeln!(md);
+        if !tests.is_empty() {
+            let _ = writeln!(md, "Against AWET-TD3: {}.\n", tests.join("; "));
+        }
+    }
 }
 
 /// `16.3 ± 13.2% (3)`: mean ± sample std over seeds, the seed count in brackets.
@@ -133,6 +217,7 @@ fn paired(g: &Group<'_>, reference: &Group<'_>) -> Vec<f64> {
 
 /// The tables, after the report's flat table of every setting.
 pub(super) fn render(md: &mut String, gs: &[Group<'_>]) {
+    render_table_one(md, gs);
     let _ = writeln!(md, "\n### The ablation tables as the paper lays them out\n");
     let _ = writeln!(
         md,
@@ -142,7 +227,7 @@ pub(super) fn render(md: &mut String, gs: &[Group<'_>]) {
          below p = 0.25), and each row's cells ordered by mean, ours beside the paper's.\n"
     );
     for t in tables() {
-        let budget = |task: &str| if t.budget_per_task { bases_budget(gs, task) } else { ABLATION_BUDGET };
+        let budget = |task: &'static str| if t.budget_per_task { bases_budget(gs, task) } else { ABLATION_BUDGET };
         if t.budget_per_task {
             let per: Vec<String> = t.rows[0].1.iter().map(|c| format!("{} at {}", c.task, budget(c.task))).collect();
             let _ = writeln!(md, "**{}** (episodes per task: {})\n", t.title, per.join(", "));
@@ -157,15 +242,8 @@ pub(super) fn render(md: &mut String, gs: &[Group<'_>]) {
             let shown: Vec<String> = cells.iter().zip(found).map(|(c, g)| format!("{} · paper {}%", g.map_or("–".to_owned(), ours), c.paper)).collect();
             let _ = writeln!(md, "| {label} | {} |", shown.join(" | "));
             for ((c, g), col) in cells.iter().zip(found).zip(t.columns) {
-                let (Some(g), Some(full)) = (g, find(gs, &cell(c.task, "td3", AWET, 0.0), budget(c.task))) else { continue };
-                if std::ptr::eq(*g, full) {
-                    continue;
-                }
-                let d = paired(g, full);
-                if let Some((w, p, _)) = wilcoxon(&d).filter(|_| !d.is_empty()) {
-                    let name = if t.rows.len() > 1 && t.columns.len() > 1 { format!("{label}, {col}") } else if t.rows.len() > 1 { label.to_string() } else { col.to_string() };
-                    tests.push(format!("{name}: {:+.1} points over {} seeds, W+ = {w}, p = {p:.3}", mean_std(&d).0, d.len()));
-                }
+                let name = if t.rows.len() > 1 && t.columns.len() > 1 { format!("{label}, {col}") } else if t.rows.len() > 1 { label.to_string() } else { col.to_string() };
+                tests.extend(g.and_then(|g| against_awet(gs, g, c.task, budget(c.task), &name)));
             }
         }
         // The cells compared with each other: a row's (one task's variants), or for Table V a
