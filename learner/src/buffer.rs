@@ -161,6 +161,11 @@ impl Store {
         !self.disc_n.is_empty()
     }
 
+    /// [`NStep`]'s columns for `rows` rows, zeroed.
+    fn alloc_n_step(&mut self, rows: usize) {
+        (self.rew_n, self.next_obs_n, self.disc_n) = (vec![0.0; rows], vec![0.0; rows * self.obs_dim], vec![0.0; rows]);
+    }
+
     /// Writes row `i`'s n-step columns.
     fn put_n_step<T: Scalar>(&mut self, i: usize, ret: f32, next_obs: &[T], disc: f32) {
         let o = self.obs_dim;
@@ -257,23 +262,31 @@ impl ExpertBuffer {
 
     /// D_E with [`NStep`]'s columns, each demonstration's rows as one episode.
     pub fn with_n_step(mut self, ns: NStep) -> Self {
-        let (st, o) = (&self.store, self.store.obs_dim);
-        let rows = st.rew.len();
-        let (mut rew_n, mut next_obs_n, mut disc_n) = (vec![0.0; rows], vec![0.0; rows * o], vec![0.0; rows]);
+        let o = self.store.obs_dim;
+        self.store.alloc_n_step(self.len());
         let mut start = 0;
         for ep in &self.episodes {
             let steps = ep.len() / o.max(1);
-            let (rew, done) = (&st.rew[start..start + steps], &st.done[start..start + steps]);
+            let st = &mut self.store;
             for t in 0..steps {
-                let (ret, last, disc) = ns.row(t, steps, rew, |j| done[j] != 0.0);
+                let (ret, last, disc) = ns.row(t, steps, &st.rew[start..start + steps], |j| st.done[start + j] != 0.0);
                 let (i, l) = (start + t, start + last);
-                (rew_n[i], disc_n[i]) = (ret, disc);
-                next_obs_n[i * o..(i + 1) * o].copy_from_slice(&st.next_obs[l * o..(l + 1) * o]);
+                (st.rew_n[i], st.disc_n[i]) = (ret, disc);
+                st.next_obs_n[i * o..(i + 1) * o].copy_from_slice(&st.next_obs[l * o..(l + 1) * o]);
             }
             start += steps;
         }
-        (self.store.rew_n, self.store.next_obs_n, self.store.disc_n) = (rew_n, next_obs_n, disc_n);
         self
+    }
+
+    /// D_E as `cfg` asks: `demos.count` episodes of `demos` with Q_E by `online.gamma` and
+    /// `online.q_e_tail`, and [`NStep`]'s columns where `rlfd.n_step` is over 1.
+    pub fn for_config(cfg: &crate::config::Config, demos: &DemoSet, rng: &mut impl Rng) -> Self {
+        let d_e = ExpertBuffer::new(demos, cfg.demos.count, cfg.online.gamma, cfg.online.q_e_tail, rng);
+        match NStep::of(cfg) {
+            Some(ns) => d_e.with_n_step(ns),
+            None => d_e,
+        }
     }
 
     pub fn len(&self) -> usize {
@@ -333,8 +346,7 @@ impl AgentBuffer {
 
     /// D_A with [`NStep`]'s columns, written by [`AgentBuffer::push_rollout`].
     pub fn with_n_step(mut self, ns: NStep) -> Self {
-        let (c, o) = (self.capacity, self.store.obs_dim);
-        (self.store.rew_n, self.store.next_obs_n, self.store.disc_n) = (vec![0.0; c], vec![0.0; c * o], vec![0.0; c]);
+        self.store.alloc_n_step(self.capacity);
         self.n_step = Some(ns);
         self
     }
@@ -347,8 +359,18 @@ impl AgentBuffer {
         self.len == 0
     }
 
-    /// Appends one transition, overwriting the oldest when full.
+    /// Appends one transition, overwriting the oldest when full; with [`NStep`]'s columns, the
+    /// transition alone gives its 1-step return ([`AgentBuffer::push_rollout`] writes n steps).
     pub fn push<T: Scalar>(&mut self, obs: &[T], act: &[T], rew: T, next_obs: &[T], done: bool) {
+        let slot = self.write(obs, act, rew, next_obs, done);
+        if let Some(ns) = self.n_step {
+            let disc = if done { 0.0 } else { ns.gamma as f32 };
+            self.store.put_n_step(slot, rew.to_f32(), next_obs, disc);
+        }
+    }
+
+    /// Writes one transition's 1-step columns at the head and moves it on; returns the slot.
+    fn write<T: Scalar>(&mut self, obs: &[T], act: &[T], rew: T, next_obs: &[T], done: bool) -> usize {
         let (o, a, i) = (self.store.obs_dim, self.store.act_dim, self.head);
         for (d, s) in self.store.obs[i * o..(i + 1) * o].iter_mut().zip(obs) {
             *d = s.to_f32();
@@ -361,13 +383,9 @@ impl AgentBuffer {
         }
         self.store.rew[i] = rew.to_f32();
         self.store.done[i] = done as u8 as f32;
-        if let Some(ns) = self.n_step {
-            // A transition alone: its 1-step return ([`AgentBuffer::push_rollout`] writes the n-step one).
-            let disc = if done { 0.0 } else { ns.gamma as f32 };
-            self.store.put_n_step(i, rew.to_f32(), next_obs, disc);
-        }
         self.head = (self.head + 1) % self.capacity;
         self.len = (self.len + 1).min(self.capacity);
+        i
     }
 
     /// Appends every transition of a kept rollout, the trainer's (f64) or one off the wire
@@ -377,8 +395,7 @@ impl AgentBuffer {
         let (o, a) = (self.store.obs_dim, self.store.act_dim);
         for t in 0..r.steps {
             let done = last_done && t + 1 == r.steps;
-            let slot = self.head;
-            self.push(&r.obs[t * o..(t + 1) * o], &r.act[t * a..(t + 1) * a], r.rew[t], &r.next_obs[t * o..(t + 1) * o], done);
+            let slot = self.write(&r.obs[t * o..(t + 1) * o], &r.act[t * a..(t + 1) * a], r.rew[t], &r.next_obs[t * o..(t + 1) * o], done);
             if let Some(ns) = self.n_step {
                 let (ret, last, disc) = ns.row(t, r.steps, r.rew, |j| last_done && j + 1 == r.steps);
                 self.store.put_n_step(slot, ret, &r.next_obs[last * o..(last + 1) * o], disc);

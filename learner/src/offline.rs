@@ -15,7 +15,7 @@ use rand_chacha::ChaCha8Rng;
 use tracing::{debug, info};
 
 use crate::agent::{Agent, InputScale};
-use crate::buffer::{ExpertBuffer, NStep};
+use crate::buffer::ExpertBuffer;
 use crate::config::{Config, ObsNorm, Rlfd};
 use crate::error::TrainError;
 
@@ -83,7 +83,7 @@ pub fn offline_stage(
     let set = load_or_record_demos(cfg)?;
     let half = cfg.online.episode_steps / 2;
     let obs_dim = set.obs_dim;
-    let d_e = ExpertBuffer::new(&set, cfg.demos.count, cfg.online.gamma, cfg.online.q_e_tail, rng);
+    let d_e = ExpertBuffer::for_config(cfg, &set, rng);
     scale_inputs(cfg, agent, &d_e);
     let prefixes: Vec<Seq<'_>> = d_e.episodes.iter().map(|e| Seq::new(&e[..half * obs_dim], obs_dim)).collect();
     let s = s_th(&prefixes, cfg.awet.s_th, cfg.dtw_band());
@@ -140,11 +140,7 @@ fn rlfd_offline_stage(
         return Ok(Offline::default());
     }
     let set = load_or_record_demos(cfg)?;
-    let d_e = ExpertBuffer::new(&set, cfg.demos.count, cfg.online.gamma, cfg.online.q_e_tail, rng);
-    let d_e = match NStep::of(cfg) {
-        Some(ns) => d_e.with_n_step(ns),
-        None => d_e,
-    };
+    let d_e = ExpertBuffer::for_config(cfg, &set, rng);
     scale_inputs(cfg, agent, &d_e);
     info!("D_E: {} transitions from {} demos in the replay buffer", d_e.len(), cfg.demos.count);
     let t0 = Instant::now();
