@@ -24,7 +24,7 @@
 
 use prost::Message;
 
-use crate::mlp::{Dense, MlpPolicy};
+use crate::mlp::{Dense, Head, MlpPolicy};
 use crate::tasks::EnvSpec;
 
 /// The ONNX opset of the default domain the exported graph uses.
@@ -62,7 +62,7 @@ fn check(policy: &MlpPolicy, spec: &EnvSpec) -> Result<(), ShapeMismatch> {
 /// Gaussian policy's last layer cut to its mean half.
 fn deterministic_layers(policy: &MlpPolicy) -> Vec<Dense> {
     let mut layers = policy.layers.clone();
-    if let (true, Some(last)) = (policy.gaussian, layers.last_mut()) {
+    if let (true, Some(last)) = (policy.head.is_stochastic(), layers.last_mut()) {
         *last = columns(last, 0..policy.act_dim());
     }
     layers
@@ -154,7 +154,7 @@ pub fn safetensors(policy: &MlpPolicy, spec: &EnvSpec) -> Result<Vec<u8>, ShapeM
     let mut layout = Vec::new();
     for (k, l) in policy.layers.iter().enumerate() {
         let last = k + 1 == n;
-        match (policy.gaussian, last) {
+        match (policy.head.is_stochastic(), last) {
             (false, _) => push(format!("actor.mu.{}", 2 * k), l),
             (true, false) => push(format!("actor.latent_pi.{}", 2 * k), l),
             (true, true) => {
@@ -168,7 +168,13 @@ pub fn safetensors(policy: &MlpPolicy, spec: &EnvSpec) -> Result<Vec<u8>, ShapeM
     }
     let mut meta = metadata(spec);
     meta.push(("layout".into(), layout.join(", ")));
-    meta.push(("policy".into(), if policy.gaussian { "sac".into() } else { "deterministic".into() }));
+    let form = match policy.head {
+        Head::Deterministic => "deterministic",
+        Head::TanhGaussian => "sac",
+        // SB3's SAC reads `log_std` as log σ; this head's log σ is −6 + 6·sigmoid of it.
+        Head::Gaussian => "gaussian (log σ = -6 + 6 sigmoid(log_std), a = clip(tanh(mu) + σ ε, -1, 1))",
+    };
+    meta.push(("policy".into(), form.into()));
     let bytes: Vec<(String, Vec<usize>, Vec<u8>)> =
         tensors.into_iter().map(|(name, shape, v)| (name, shape, v.iter().flat_map(|x| x.to_le_bytes()).collect())).collect();
     let views = bytes.iter().map(|(name, shape, data)| {
@@ -374,7 +380,7 @@ mod tests {
             (vec![2, 3], vec![0.0; 6], vec![0.0; 3]),
             (vec![3, 4], (0..12).map(|v| v as f32).collect(), vec![1.0, 2.0, 3.0, 4.0]),
         ])
-        .into_gaussian();
+        .with_head(Head::TanhGaussian);
         let bytes = safetensors(&sac, &spec()).expect("export");
         let st = safetensors::SafeTensors::deserialize(&bytes).expect("read");
         let mut names = st.names();

@@ -2,9 +2,11 @@
 //! `tanh` output) in plain Rust, for rollouts and evaluation without the training framework,
 //! and its `.npz` file (`layer{i}_weight` `[in, out]`, `layer{i}_bias` `[out]`, float64).
 //!
-//! A SAC policy is *Gaussian*: its last layer gives `[mean, log σ]` (twice the action size), the
-//! deterministic action is `tanh(mean)` and [`MlpPolicy::sample`] draws `tanh(mean + σ ε)`.
-//! Its file holds one more array, `gaussian` (`|b1`, `[1]`, true).
+//! A stochastic policy's last layer gives `[m, ℓ]` (twice the action size) and its deterministic
+//! action is `tanh(m)`; [`Head`] says how [`MlpPolicy::sample`] draws from it: SAC's
+//! `tanh(m + σ ε)` with `log σ = ℓ` (clamped), or AWAC's references' `clip(tanh(m) + σ ε, −1, 1)`
+//! with `log σ` bounded by a sigmoid of `ℓ`. Its file holds one more array, `gaussian` (`|b1`,
+//! `[1]`, true), and for the second form another, `unsquashed` (the same).
 
 use std::fs::File;
 use std::io::BufWriter;
@@ -23,17 +25,62 @@ pub struct Dense {
     pub bias: Vec<f32>,
 }
 
-/// The deterministic policy μθ(s) ∈ [−1, 1]^act, or SAC's tanh-Gaussian one.
+/// What a policy's last layer gives and how the policy acts on it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Head {
+    /// `y` (the action size): μθ(s) = tanh(y), the policy of DDPG and TD3.
+    #[default]
+    Deterministic,
+    /// SAC's: `y = [m, log σ]`, log σ clamped to [`LOG_STD_RANGE`]; samples `tanh(m + σ ε)`.
+    TanhGaussian,
+    /// The Gaussian of AWAC's reference implementations (rlkit's `GaussianPolicy`, d3rlpy's
+    /// non-squashed normal policy): `y = [m, ℓ]`, mean `tanh(m)`, `log σ` = [`gaussian_log_std`]`(ℓ)`;
+    /// samples `clip(tanh(m) + σ ε, −1, 1)`. Its likelihood is of the action itself, not of an
+    /// `atanh` of it.
+    Gaussian,
+}
+
+impl Head {
+    /// The last layer gives `[m, ℓ]`, twice the action size.
+    pub fn is_stochastic(self) -> bool {
+        self != Head::Deterministic
+    }
+
+    /// The head as the wire's two flags, `(gaussian, unsquashed)`.
+    pub fn flags(self) -> (bool, bool) {
+        (self.is_stochastic(), self == Head::Gaussian)
+    }
+
+    /// The head of the wire's two flags; `None` for `unsquashed` without `gaussian`.
+    pub fn from_flags(gaussian: bool, unsquashed: bool) -> Option<Head> {
+        match (gaussian, unsquashed) {
+            (false, false) => Some(Head::Deterministic),
+            (true, false) => Some(Head::TanhGaussian),
+            (true, true) => Some(Head::Gaussian),
+            (false, true) => None,
+        }
+    }
+}
+
+/// The deterministic policy μθ(s) ∈ [−1, 1]^act, or a Gaussian one ([`Head`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct MlpPolicy {
     pub layers: Vec<Dense>,
-    /// The last layer gives `[mean, log σ]`: see the module doc.
-    pub gaussian: bool,
+    pub head: Head,
     scratch: [Vec<f32>; 2],
 }
 
 /// SAC's bounds on log σ (as Stable-Baselines3's `LOG_STD_MIN` and `LOG_STD_MAX`).
 pub const LOG_STD_RANGE: (f64, f64) = (-20.0, 2.0);
+
+/// [`Head::Gaussian`]'s bounds on log σ (rlkit's AWAC `min_log_std`, `max_log_std`; d3rlpy's).
+pub const GAUSSIAN_LOG_STD_RANGE: (f64, f64) = (-6.0, 0.0);
+
+/// [`Head::Gaussian`]'s `log σ = lo + (hi − lo) · sigmoid(ℓ)` within [`GAUSSIAN_LOG_STD_RANGE`].
+pub fn gaussian_log_std(l: f64) -> f64 {
+    let (lo, hi) = GAUSSIAN_LOG_STD_RANGE;
+    lo + (hi - lo) / (1.0 + (-l).exp())
+}
 
 impl MlpPolicy {
     /// From `(weight shape [in, out], weight, bias)` per layer.
@@ -47,12 +94,12 @@ impl MlpPolicy {
 
     /// From checked layers (each `weight` holds `input × output` values).
     pub fn from_dense(layers: Vec<Dense>) -> Self {
-        MlpPolicy { layers, gaussian: false, scratch: [Vec::new(), Vec::new()] }
+        MlpPolicy { layers, head: Head::Deterministic, scratch: [Vec::new(), Vec::new()] }
     }
 
-    /// The same layers read as a Gaussian head (the last layer's output must be even).
-    pub fn into_gaussian(mut self) -> Self {
-        self.gaussian = true;
+    /// The same layers read with `head` (a stochastic one needs an even last layer).
+    pub fn with_head(mut self, head: Head) -> Self {
+        self.head = head;
         self
     }
 
@@ -62,7 +109,7 @@ impl MlpPolicy {
 
     pub fn act_dim(&self) -> usize {
         let out = self.layers.last().map_or(0, |l| l.output);
-        if self.gaussian { out / 2 } else { out }
+        if self.head.is_stochastic() { out / 2 } else { out }
     }
 
     /// μθ(obs), written into `out` (`[act_dim]`): `tanh` of the output (of the mean, for a
@@ -74,19 +121,22 @@ impl MlpPolicy {
         }
     }
 
-    /// One action of a Gaussian policy, `tanh(mean + σ ε)` with `ε ~ N(0, I)` from `rng`;
-    /// a deterministic policy gives [`MlpPolicy::forward`].
+    /// One action of a Gaussian policy with `ε ~ N(0, I)` from `rng`, as its [`Head`] draws
+    /// it; a deterministic policy gives [`MlpPolicy::forward`].
     pub fn sample(&mut self, obs: &[f64], rng: &mut impl rand::Rng, out: &mut [f64]) {
-        if !self.gaussian {
+        if !self.head.is_stochastic() {
             return self.forward(obs, out);
         }
         self.head(obs);
         let n = out.len();
         let (lo, hi) = LOG_STD_RANGE;
         for (j, o) in out.iter_mut().enumerate() {
-            let (mean, log_std) = (self.scratch[0][j] as f64, (self.scratch[0][n + j] as f64).clamp(lo, hi));
+            let (m, l) = (self.scratch[0][j] as f64, self.scratch[0][n + j] as f64);
             let eps: f64 = rand_distr::Distribution::sample(&rand_distr::StandardNormal, rng);
-            *o = (mean + log_std.exp() * eps).tanh();
+            *o = match self.head {
+                Head::Gaussian => (m.tanh() + gaussian_log_std(l).exp() * eps).clamp(-1.0, 1.0),
+                _ => (m + l.clamp(lo, hi).exp() * eps).tanh(),
+            };
         }
     }
 
@@ -123,8 +173,11 @@ impl MlpPolicy {
             arrays.push((w.as_str(), Array::f64(vec![l.input, l.output], l.weight.iter().map(|&v| v as f64).collect())));
             arrays.push((b.as_str(), Array::f64(vec![l.output], l.bias.iter().map(|&v| v as f64).collect())));
         }
-        if self.gaussian {
+        if self.head.is_stochastic() {
             arrays.push(("gaussian", Array::bool(vec![1], vec![true])));
+        }
+        if self.head == Head::Gaussian {
+            arrays.push(("unsquashed", Array::bool(vec![1], vec![true])));
         }
         let file = BufWriter::new(File::create(path)?);
         write_npz(file, &arrays).map_err(std::io::Error::other)
@@ -168,19 +221,26 @@ impl MlpPolicy {
         if layers.is_empty() {
             return Err(err("it holds no layers".into()));
         }
-        let gaussian = match members.iter().any(|(n, _)| n == "gaussian") {
-            false => false,
-            true => match get("gaussian")?.data {
-                Data::Bool(v) if v.len() == 1 => v[0],
-                _ => return Err(err("array 'gaussian' must hold one bool".into())),
-            },
+        let flag = |name: &str| -> Result<bool, String> {
+            match members.iter().any(|(n, _)| n == name) {
+                false => Ok(false),
+                true => match get(name)?.data {
+                    Data::Bool(v) if v.len() == 1 => Ok(v[0]),
+                    _ => Err(err(format!("array '{name}' must hold one bool"))),
+                },
+            }
+        };
+        let head = match (flag("gaussian")?, flag("unsquashed")?) {
+            (false, false) => Head::Deterministic,
+            (true, false) => Head::TanhGaussian,
+            (true, true) => Head::Gaussian,
+            (false, true) => return Err(err("array 'unsquashed' is set but 'gaussian' is not: only a Gaussian policy can be unsquashed".into())),
         };
         let out = layers.last().map_or(0, |l| l.0[1]);
-        if gaussian && out % 2 != 0 {
+        if head.is_stochastic() && out % 2 != 0 {
             return Err(err(format!("a Gaussian policy's last layer must give [mean, log σ], an even size, not {out}")));
         }
-        let policy = Self::from_layers(layers);
-        Ok(if gaussian { policy.into_gaussian() } else { policy })
+        Ok(Self::from_layers(layers).with_head(head))
     }
 }
 
@@ -212,7 +272,7 @@ mod tests {
         let mut out2 = [0.0];
         q.forward(&[1.0, 2.0], &mut out2);
         assert_eq!(out, out2);
-        assert!(!q.gaussian);
+        assert_eq!(q.head, Head::Deterministic);
     }
 
     /// A Gaussian head [mean, log σ]: one action; `forward` is tanh(mean); `sample` with a tiny σ
@@ -221,7 +281,7 @@ mod tests {
     fn gaussian_head() {
         use rand::SeedableRng;
         let layers = |log_std: f32| vec![(vec![1, 2], vec![0.5, log_std], vec![0.0, 0.0])];
-        let mut p = MlpPolicy::from_layers(layers(-1e3)).into_gaussian();
+        let mut p = MlpPolicy::from_layers(layers(-1e3)).with_head(Head::TanhGaussian);
         assert_eq!(p.act_dim(), 1);
         let (mut det, mut s) = ([0.0], [0.0]);
         p.forward(&[1.0], &mut det);
@@ -229,13 +289,50 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
         p.sample(&[1.0], &mut rng, &mut s);
         assert!((s[0] - det[0]).abs() < 1e-6, "σ = e^-20 after the clamp: {s:?}");
-        let mut wide = MlpPolicy::from_layers(layers(1.0)).into_gaussian();
+        let mut wide = MlpPolicy::from_layers(layers(1.0)).with_head(Head::TanhGaussian);
         wide.sample(&[1.0], &mut rng, &mut s);
         assert!((s[0] - det[0]).abs() > 1e-3);
         let dir = tempfile::tempdir().expect("tempdir");
         let path = dir.path().join("policy.npz");
         wide.save(&path).expect("save");
         let q = MlpPolicy::load(&path).expect("load");
-        assert!(q.gaussian && q.act_dim() == 1);
+        assert!(q.head == Head::TanhGaussian && q.act_dim() == 1);
+    }
+
+    /// The unsquashed Gaussian: σ from a sigmoid of ℓ within [e⁻⁶, 1], samples clipped to
+    /// ±1 (not squashed), the mean tanh(m); its file keeps the form, and a file that says
+    /// `unsquashed` without `gaussian` is refused.
+    #[test]
+    fn unsquashed_gaussian_head() {
+        use rand::SeedableRng;
+        assert!((gaussian_log_std(0.0) + 3.0).abs() < 1e-12 && (gaussian_log_std(-1e3) + 6.0).abs() < 1e-12 && gaussian_log_std(1e3).abs() < 1e-12);
+        let mut p = MlpPolicy::from_layers(vec![(vec![1, 2], vec![0.5, 0.0], vec![0.0, 1e3])]).with_head(Head::Gaussian);
+        let (mut det, mut s) = ([0.0], [0.0]);
+        p.forward(&[1.0], &mut det);
+        assert!((det[0] - 0.5f64.tanh()).abs() < 1e-7);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let draws: Vec<f64> = (0..2000).map(|_| {
+            p.sample(&[1.0], &mut rng, &mut s);
+            s[0]
+        }).collect();
+        // σ = e⁰ = 1 around tanh(0.5) = 0.46: about 30% of draws land past +1 and are clipped to it.
+        let at_one = draws.iter().filter(|&&a| a == 1.0).count() as f64 / draws.len() as f64;
+        assert!(draws.iter().all(|a| (-1.0..=1.0).contains(a)) && (0.2..0.4).contains(&at_one), "{at_one}");
+        let mut narrow = MlpPolicy::from_layers(vec![(vec![1, 2], vec![0.5, 0.0], vec![0.0, -1e3])]).with_head(Head::Gaussian);
+        narrow.sample(&[1.0], &mut rng, &mut s);
+        assert!((s[0] - det[0]).abs() < 0.02, "σ = e⁻⁶ at most 0.0025: {s:?}");
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("policy.npz");
+        p.save(&path).expect("save");
+        assert_eq!(MlpPolicy::load(&path).expect("load").head, Head::Gaussian);
+        let bad = dir.path().join("bad.npz");
+        let arrays = [
+            ("layer0_weight", Array::f64(vec![1, 2], vec![0.5, 0.0])),
+            ("layer0_bias", Array::f64(vec![2], vec![0.0, 0.0])),
+            ("unsquashed", Array::bool(vec![1], vec![true])),
+        ];
+        write_npz(File::create(&bad).expect("create"), &arrays).expect("write");
+        let e = MlpPolicy::load(&bad).expect_err("unsquashed without gaussian");
+        assert!(e.contains("'unsquashed'") && e.contains("bad.npz"), "{e}");
     }
 }

@@ -13,7 +13,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::policy::{episode_seed, SeedStream};
-use crate::mlp::{Dense, MlpPolicy};
+use crate::mlp::{Dense, Head, MlpPolicy};
 use crate::rollout::{roll_out, EarlyTermination, Episode, RolloutScratch, RolloutSpec};
 use crate::tasks::{AnyEnv, EnvError, TaskName};
 
@@ -348,7 +348,7 @@ pub struct Weights {
 impl Weights {
     /// From layers as a wire format lists them: each layer's input is the previous one's
     /// output, its weight holds `input × output` values, and every value is finite.
-    pub fn from_layers(version: u64, updates: u64, done: bool, gaussian: bool, layers: Vec<Dense>) -> Result<Weights, WireError> {
+    pub fn from_layers(version: u64, updates: u64, done: bool, head: Head, layers: Vec<Dense>) -> Result<Weights, WireError> {
         if layers.is_empty() {
             return Err(WireError::invalid("layers", "none"));
         }
@@ -360,14 +360,13 @@ impl Weights {
                 return Err(WireError::invalid("layers", format!("layer {i} has non-finite values")));
             }
         }
-        let policy = MlpPolicy::from_dense(layers);
-        Ok(Weights { version, updates, done, policy: if gaussian { policy.into_gaussian() } else { policy } })
+        Ok(Weights { version, updates, done, policy: MlpPolicy::from_dense(layers).with_head(head) })
     }
 
     /// Checks that the network maps the task's observations to its actions (a Gaussian head
     /// gives `[mean, log σ]`, twice the actions).
     pub fn check(&self, obs_dim: usize, act_dim: usize) -> Result<(), WireError> {
-        let outputs = if self.policy.gaussian { 2 * act_dim } else { act_dim };
+        let outputs = if self.policy.head.is_stochastic() { 2 * act_dim } else { act_dim };
         let (first, last) = (self.policy.layers.first().map_or(0, |l| l.input), self.policy.layers.last().map_or(0, |l| l.output));
         if first != obs_dim || last != outputs {
             return Err(WireError::invalid("layers", format!("v{}: the network maps {first} inputs to {last} outputs, not {obs_dim} observations to {outputs} ({act_dim} actions)", self.version)));
@@ -511,16 +510,16 @@ mod tests {
     #[test]
     fn weights_are_checked_layer_by_layer_and_against_the_task() {
         let dense = |i: usize, o: usize| Dense { input: i, output: o, weight: vec![0.1; i * o], bias: vec![0.0; o] };
-        let w = Weights::from_layers(3, 0, false, false, vec![dense(3, 8), dense(8, 1)]).expect("consistent");
+        let w = Weights::from_layers(3, 0, false, Head::Deterministic, vec![dense(3, 8), dense(8, 1)]).expect("consistent");
         assert_eq!(w.check(3, 1), Ok(()));
         assert!(w.check(4, 1).is_err() && w.check(3, 2).is_err());
-        let g = Weights::from_layers(3, 0, false, true, vec![dense(3, 8), dense(8, 2)]).expect("consistent");
+        let g = Weights::from_layers(3, 0, false, Head::Gaussian, vec![dense(3, 8), dense(8, 2)]).expect("consistent");
         assert_eq!(g.check(3, 1), Ok(()));
-        assert!(Weights::from_layers(0, 0, false, false, vec![dense(3, 8), dense(7, 1)]).is_err(), "a broken chain");
-        assert!(Weights::from_layers(0, 0, false, false, Vec::new()).is_err(), "no layers");
+        assert!(Weights::from_layers(0, 0, false, Head::Deterministic, vec![dense(3, 8), dense(7, 1)]).is_err(), "a broken chain");
+        assert!(Weights::from_layers(0, 0, false, Head::Deterministic, Vec::new()).is_err(), "no layers");
         let mut nan = dense(3, 1);
         nan.bias[0] = f32::NAN;
-        assert!(Weights::from_layers(0, 0, false, false, vec![nan]).is_err(), "a NaN");
+        assert!(Weights::from_layers(0, 0, false, Head::Deterministic, vec![nan]).is_err(), "a NaN");
     }
 
     #[test]

@@ -105,8 +105,8 @@ pub fn roll_out(
     for step in 0..spec.episode_steps {
         let start = out.obs.len();
         out.obs.extend_from_slice(env.observation());
-        if policy.gaussian {
-            // SAC explores by sampling its own policy; σ is not added.
+        if policy.head.is_stochastic() {
+            // A Gaussian policy explores by sampling itself; σ is not added.
             policy.sample(&out.obs[start..start + obs_dim], rng, &mut scratch.normalized);
         } else {
             policy.forward(&out.obs[start..start + obs_dim], &mut scratch.normalized);

@@ -1,6 +1,7 @@
 //! AWET's equations (Mohtasib et al. 2022; spec §2–§4), one function each, with no I/O, logging
 //! or configuration. Tensors: `[batch, 1]` columns unless said otherwise; losses are `[1]`.
 
+use awet_common::mlp::Head;
 use burn::tensor::Tensor;
 
 /// Monte-Carlo returns of one episode, backwards (eq. 1); `after` is the return after its last
@@ -198,11 +199,13 @@ pub fn actor_pretrain_loss_reference(q1: Tensor<1>, mse: Tensor<1>) -> Tensor<1>
     q1.mul_scalar(-1e-3) + mse.div_scalar(100.0)
 }
 
-/// SAC's tanh-Gaussian policy on a batch (Haarnoja et al. 2018, "Soft Actor-Critic Algorithms
-/// and Applications", appendix C).
+/// A Gaussian policy's draw on a batch: SAC's tanh-Gaussian (Haarnoja et al. 2018, "Soft
+/// Actor-Critic Algorithms and Applications", appendix C) or the unsquashed Gaussian of AWAC's
+/// reference implementations ([`Head`]).
 #[derive(Debug, Clone)]
-pub struct TanhGaussian {
-    /// `a = tanh(m + σ ε)`, `[batch, act]`: reparameterized, so gradients reach `m` and `σ`.
+pub struct PolicyDraw {
+    /// `a = tanh(m + σ ε)` or `clip(tanh(m) + σ ε, −1, 1)`, `[batch, act]`: reparameterized,
+    /// so gradients reach `m` and `σ`.
     pub action: Tensor<2>,
     /// `log π(a|s)`, `[batch, 1]`.
     pub log_prob: Tensor<2>,
@@ -217,10 +220,58 @@ pub struct TanhGaussian {
 /// u = m + σ ε,   a = tanh(u),   log σ clamped to [−20, 2]
 /// log π(a|s) = Σ_j [ −ε_j²/2 − log σ_j − ½ log 2π − log(1 − a_j² + 10⁻⁶) ]
 /// ```
-pub fn tanh_gaussian(head: Tensor<2>, eps: Tensor<2>, act: usize) -> TanhGaussian {
+pub fn tanh_gaussian(head: Tensor<2>, eps: Tensor<2>, act: usize) -> PolicyDraw {
     let (mean, log_std) = mean_log_std(head, act);
     let action = (mean.clone() + log_std.clone().exp() * eps.clone()).tanh();
-    TanhGaussian { log_prob: squashed_log_density(eps, log_std, action.clone()), action, mean_action: mean.tanh() }
+    PolicyDraw { log_prob: squashed_log_density(eps, log_std, action.clone()), action, mean_action: mean.tanh() }
+}
+
+/// The unsquashed Gaussian's `[mean, log σ]` from the last layer `[m, ℓ]`: `tanh(m)` and
+/// [`awet_common::mlp::gaussian_log_std`]`(ℓ)`.
+fn unsquashed_mean_log_std(head: Tensor<2>, act: usize) -> (Tensor<2>, Tensor<2>) {
+    let (lo, hi) = awet_common::mlp::GAUSSIAN_LOG_STD_RANGE;
+    let log_std = burn::tensor::activation::sigmoid(head.clone().narrow(1, act, act)).mul_scalar(hi - lo).add_scalar(lo);
+    (head.narrow(1, 0, act).tanh(), log_std)
+}
+
+/// `Σ_j [log N(ε_j; 0, 1) − log σ_j]`: the density of `mean + σ ε`.
+fn gaussian_log_density(eps: Tensor<2>, log_std: Tensor<2>) -> Tensor<2> {
+    (eps.square().mul_scalar(-0.5) - log_std).sub_scalar(0.5 * (2.0 * std::f64::consts::PI).ln()).sum_dim(1)
+}
+
+/// The unsquashed Gaussian ([`Head::Gaussian`]) on a batch:
+///
+/// ```text
+/// μ = tanh(m),   log σ = −6 + 6 · sigmoid(ℓ),   a = clip(μ + σ ε, −1, 1)
+/// log π = Σ_j [ −ε_j²/2 − log σ_j − ½ log 2π ]   (the density of the draw before the clip)
+/// ```
+pub fn gaussian(head: Tensor<2>, eps: Tensor<2>, act: usize) -> PolicyDraw {
+    let (mean, log_std) = unsquashed_mean_log_std(head, act);
+    let action = (mean.clone() + log_std.clone().exp() * eps.clone()).clamp(-1.0, 1.0);
+    PolicyDraw { log_prob: gaussian_log_density(eps, log_std), action, mean_action: mean }
+}
+
+/// `log π(a|s)` of given actions under the unsquashed Gaussian: of `a` itself, no `atanh`.
+pub fn gaussian_log_prob(head: Tensor<2>, a: Tensor<2>, act: usize) -> Tensor<2> {
+    let (mean, log_std) = unsquashed_mean_log_std(head, act);
+    let eps = (a - mean) / log_std.clone().exp();
+    gaussian_log_density(eps, log_std)
+}
+
+/// A draw of the stochastic policy `form` ([`Head::TanhGaussian`] or [`Head::Gaussian`]).
+pub fn draw(head: Tensor<2>, eps: Tensor<2>, act: usize, form: Head) -> PolicyDraw {
+    match form {
+        Head::Gaussian => gaussian(head, eps, act),
+        _ => tanh_gaussian(head, eps, act),
+    }
+}
+
+/// `log π(a|s)` of given actions under the stochastic policy `form`.
+pub fn log_prob_of(head: Tensor<2>, a: Tensor<2>, act: usize, form: Head) -> Tensor<2> {
+    match form {
+        Head::Gaussian => gaussian_log_prob(head, a, act),
+        _ => tanh_gaussian_log_prob(head, a, act),
+    }
 }
 
 /// The policy head's `[mean, log σ]` halves, log σ clamped to [`awet_common::mlp::LOG_STD_RANGE`].
@@ -376,6 +427,16 @@ mod tests {
         // The clipped form: exp(A / λ) itself, at most 100 (A / λ = 10 gives 100, not e^10).
         let w = values(awac_weights(col(&[1.0 + 2f32.ln(), 11.0, 0.0], &d), col(&[1.0, 1.0, 1.0], &d), 1.0, crate::config::AwacWeights::ExpClip));
         assert!((w[0] - 2.0).abs() < 1e-5 && (w[1] - 100.0).abs() < 1e-3 && (w[2] - (-1f32).exp()).abs() < 1e-6, "{w:?}");
+        // The unsquashed Gaussian: m = 0.5, ℓ = 0 (log σ = −3), ε = 1 give a = tanh ½ + e⁻³ and
+        // log π = −½ + 3 − ½ ln 2π, the same from the action; a draw past 1 is clipped, not squashed.
+        let g = Tensor::from_data(TensorData::new(vec![0.5f32, 0.0, 0.0, 1e3], [2, 2]), &d);
+        let p = draw(g.clone(), col(&[1.0, 2.0], &d), 1, Head::Gaussian);
+        let lp0 = -0.5 + 3.0 - 0.5 * (2.0 * std::f64::consts::PI).ln();
+        let (a, lp, m) = (values(p.action), values(p.log_prob), values(p.mean_action));
+        assert!((a[0] as f64 - (0.5f64.tanh() + (-3f64).exp())).abs() < 1e-6 && (lp[0] as f64 - lp0).abs() < 1e-5, "{a:?} {lp:?}");
+        assert!(a[1] == 1.0 && m[1] == 0.0, "σ = 1, ε = 2: 2 clipped to 1: {a:?}");
+        let again = values(log_prob_of(g.narrow(0, 0, 1), col(&[a[0]], &d), 1, Head::Gaussian));
+        assert!((again[0] - lp[0]).abs() < 1e-4, "{again:?} vs {lp:?}");
         let l = awac_actor_loss(col(&[0.5, 1.5], &d), col(&[-2.0, -4.0], &d));
         assert!((scalar(l) - 3.5).abs() < 1e-6);
     }

@@ -2,7 +2,7 @@
 //! ([`awet_common::protocol`]). Incoming messages convert with `TryFrom`, which checks what a
 //! message says about itself and names the bad field; outgoing ones with `From`.
 
-use awet_common::mlp::Dense;
+use awet_common::mlp::{Dense, Head};
 use awet_common::protocol::{ActorMessage, ActorStatus, Assignment, Discarded, Registration, Rollout, SessionKey, Shape, ShmServices, Status, TransportKind, Weights, WireError};
 use awet_common::rollout::EarlyTermination;
 
@@ -170,7 +170,8 @@ impl From<&Weights> for v1::PolicyWeights {
             updates: w.updates,
             layers: w.policy.layers.iter().map(|l| v1::Layer { inputs: l.input as u32, outputs: l.output as u32, weight: l.weight.clone(), bias: l.bias.clone() }).collect(),
             done: w.done,
-            gaussian: w.policy.gaussian,
+            gaussian: w.policy.head.flags().0,
+            unsquashed: w.policy.head.flags().1,
         }
     }
 }
@@ -184,7 +185,8 @@ impl TryFrom<v1::PolicyWeights> for Weights {
             .into_iter()
             .map(|l| Ok(Dense { input: usize_of("layers.inputs", l.inputs)?, output: usize_of("layers.outputs", l.outputs)?, weight: l.weight, bias: l.bias }))
             .collect::<Result<Vec<_>, WireError>>()?;
-        Weights::from_layers(w.version, w.updates, w.done, w.gaussian, layers)
+        let head = Head::from_flags(w.gaussian, w.unsquashed).ok_or_else(|| WireError::invalid("unsquashed", "set without gaussian"))?;
+        Weights::from_layers(w.version, w.updates, w.done, head, layers)
     }
 }
 
@@ -372,6 +374,14 @@ mod tests {
         assert_eq!(Assignment::try_from(reply).map_err(field), Err("expert_prefixes"));
         let w = v1::PolicyWeights { layers: vec![v1::Layer { inputs: 2, outputs: 2, weight: vec![0.0; 3], bias: vec![0.0; 2] }], ..v1::PolicyWeights::default() };
         assert_eq!(Weights::try_from(w).map_err(field), Err("layers"));
+        let layer = v1::Layer { inputs: 1, outputs: 2, weight: vec![0.5, 0.0], bias: vec![0.0; 2] };
+        let w = v1::PolicyWeights { layers: vec![layer.clone()], unsquashed: true, ..v1::PolicyWeights::default() };
+        assert_eq!(Weights::try_from(w).map_err(field), Err("unsquashed"));
+        for head in [Head::Deterministic, Head::TanhGaussian, Head::Gaussian] {
+            let (gaussian, unsquashed) = head.flags();
+            let w = v1::PolicyWeights { layers: vec![layer.clone()], gaussian, unsquashed, ..v1::PolicyWeights::default() };
+            assert_eq!(Weights::try_from(w).map(|w| w.policy.head), Ok(head));
+        }
         let s = v1::StatusReply { actors: vec![v1::ActorStatus { transport: "udp".into(), ..v1::ActorStatus::default() }], ..v1::StatusReply::default() };
         assert_eq!(Status::try_from(s).map_err(field), Err("actors.transport"));
     }

@@ -12,7 +12,7 @@
 //! - `awet/<port>/rollouts-ready`: an event service; an actor notifies after each rollout
 //!   sample it sent, so the learner's reader sleeps on it instead of polling.
 
-use awet_common::mlp::Dense;
+use awet_common::mlp::{Dense, Head};
 use awet_common::protocol::{ActorMessage, Discarded, Rollout, SessionKey, Weights, WireError};
 use iceoryx2::prelude::ZeroCopySend;
 
@@ -82,8 +82,9 @@ pub struct WeightsHeader {
     pub done: u32,
     pub layers: u32,
     pub sizes: [u32; MAX_LAYERS + 1],
-    /// 1 for SAC's Gaussian policy (as `PolicyWeights.gaussian`).
-    pub gaussian: u32,
+    /// The policy's head: 0 deterministic, 1 SAC's tanh-Gaussian, 2 the unsquashed Gaussian
+    /// (as `PolicyWeights.gaussian` and `unsquashed`).
+    pub head: u32,
 }
 
 /// The `f32` count of a rollout payload (`None`: more than this machine can address).
@@ -183,7 +184,7 @@ pub fn weights_sample(w: &Weights) -> Result<(WeightsHeader, Vec<f32>), WireErro
     if layers.len() > MAX_LAYERS {
         return Err(WireError::invalid("layers", format!("{}; shared memory carries at most {MAX_LAYERS}", layers.len())));
     }
-    let mut header = WeightsHeader { version: w.version, updates: w.updates, done: w.done as u32, layers: layers.len() as u32, sizes: [0; MAX_LAYERS + 1], gaussian: w.policy.gaussian as u32 };
+    let mut header = WeightsHeader { version: w.version, updates: w.updates, done: w.done as u32, layers: layers.len() as u32, sizes: [0; MAX_LAYERS + 1], head: head_code(w.policy.head) };
     for (i, l) in layers.iter().enumerate() {
         header.sizes[i] = l.input as u32;
         header.sizes[i + 1] = l.output as u32;
@@ -216,7 +217,22 @@ pub fn weights_from_sample(h: &WeightsHeader, payload: &[f32]) -> Result<Weights
         0 | 1 => Ok(v == 1),
         other => Err(WireError::invalid(field, format!("{other}; 0 or 1"))),
     };
-    Weights::from_layers(h.version, h.updates, flag("done", h.done)?, flag("gaussian", h.gaussian)?, layers)
+    let head = match h.head {
+        0 => Head::Deterministic,
+        1 => Head::TanhGaussian,
+        2 => Head::Gaussian,
+        other => return Err(WireError::invalid("head", format!("{other}; 0, 1 or 2"))),
+    };
+    Weights::from_layers(h.version, h.updates, flag("done", h.done)?, head, layers)
+}
+
+/// [`WeightsHeader::head`]'s code of a policy head.
+fn head_code(head: Head) -> u32 {
+    match head {
+        Head::Deterministic => 0,
+        Head::TanhGaussian => 1,
+        Head::Gaussian => 2,
+    }
 }
 
 use iceoryx2::port::listener::Listener;
@@ -357,7 +373,7 @@ mod tests {
         let d = Discarded { actor: 3, count: 20, through: 30, last: true };
         assert_eq!(message_from_sample(&discarded_header(&d, KEY), &[]), Ok(ActorMessage::Discarded(d)));
         let dense = |i: usize, o: usize| Dense { input: i, output: o, weight: (0..i * o).map(|v| v as f32).collect(), bias: vec![0.5; o] };
-        let w = Weights::from_layers(5, 100, true, false, vec![dense(3, 4), dense(4, 1)]).expect("weights");
+        let w = Weights::from_layers(5, 100, true, Head::Deterministic, vec![dense(3, 4), dense(4, 1)]).expect("weights");
         let (h, values) = weights_sample(&w).expect("sample");
         assert_eq!(weights_from_sample(&h, &values), Ok(w));
     }
@@ -384,5 +400,10 @@ mod tests {
         assert!(weights_from_sample(&w, &[0.0; 4]).is_err());
         let w = WeightsHeader { layers: MAX_LAYERS as u32 + 1, ..WeightsHeader::default() };
         assert!(weights_from_sample(&w, &[]).is_err());
+        let g = Weights::from_layers(1, 1, false, Head::Gaussian, vec![Dense { input: 1, output: 2, weight: vec![0.5, 0.0], bias: vec![0.0; 2] }]).expect("weights");
+        let (h, values) = weights_sample(&g).expect("sample");
+        assert_eq!(weights_from_sample(&h, &values).map(|w| w.policy.head), Ok(Head::Gaussian));
+        let e = weights_from_sample(&WeightsHeader { head: 3, ..h }, &values).expect_err("no fourth head");
+        assert!(e.to_string().contains("head"), "{e}");
     }
 }

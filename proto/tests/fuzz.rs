@@ -8,7 +8,8 @@
 //! the figures of a 1 000 000-input run:
 //! `AWET_FUZZ_CASES=1000000 cargo test --release -p awet-proto --test fuzz`.
 
-use awet_common::mlp::Dense;
+use awet_common::mlp::{Dense, Head};
+use rand::SeedableRng;
 use awet_common::protocol::{ActorMessage, Assignment, Registration, Rollout, SessionKey, Shape, Status, Weights};
 use awet_proto::shm::{self, RolloutHeader, WeightsHeader, MAX_LAYERS};
 use awet_proto::v1;
@@ -121,14 +122,15 @@ fn assert_consistent(r: &Rollout) {
 }
 
 /// Weights for the run's shape (10 observations to 2 actions, or to 4 outputs for a Gaussian
-/// head) through 0 to 2 hidden layers.
+/// head of either form) through 0 to 2 hidden layers.
 fn weights() -> impl Strategy<Value = Weights> {
-    (prop::collection::vec(1usize..6, 0..=2), edge_u64(), edge_u64(), any::<bool>(), any::<bool>()).prop_flat_map(|(hidden, version, updates, done, gaussian)| {
-        let sizes: Vec<usize> = std::iter::once(SHAPE.obs_dim).chain(hidden).chain(std::iter::once(if gaussian { 2 } else { 1 } * SHAPE.act_dim)).collect();
+    let head = prop::sample::select(vec![Head::Deterministic, Head::TanhGaussian, Head::Gaussian]);
+    (prop::collection::vec(1usize..6, 0..=2), edge_u64(), edge_u64(), any::<bool>(), head).prop_flat_map(|(hidden, version, updates, done, head)| {
+        let sizes: Vec<usize> = std::iter::once(SHAPE.obs_dim).chain(hidden).chain(std::iter::once(if head.is_stochastic() { 2 } else { 1 } * SHAPE.act_dim)).collect();
         let layers: Vec<_> = sizes.windows(2).map(|w| (Just(w[0]), Just(w[1]), prop::collection::vec(-1.0f32..1.0, w[0] * w[1]), prop::collection::vec(-1.0f32..1.0, w[1]))).collect();
         layers.prop_map(move |layers| {
             let dense = layers.into_iter().map(|(input, output, weight, bias)| Dense { input, output, weight, bias }).collect();
-            Weights::from_layers(version, updates, done, gaussian, dense).expect("generated weights are consistent")
+            Weights::from_layers(version, updates, done, head, dense).expect("generated weights are consistent")
         })
     })
 }
@@ -143,6 +145,8 @@ fn assert_runs(w: Weights) {
     let mut policy = w.policy;
     let mut out = vec![0.0; SHAPE.act_dim];
     policy.forward(&[0.5; SHAPE.obs_dim], &mut out);
+    policy.sample(&[0.5; SHAPE.obs_dim], &mut rand_chacha::ChaCha8Rng::seed_from_u64(0), &mut out);
+    assert!(out.iter().all(|a| (-1.0..=1.0).contains(a)), "an action outside [-1, 1]: {out:?}");
 }
 
 fn assignment() -> impl Strategy<Value = v1::RegisterReply> {
@@ -202,9 +206,9 @@ fn shm_rollout() -> impl Strategy<Value = (RolloutHeader, Vec<f32>)> {
 
 fn shm_weights() -> impl Strategy<Value = (WeightsHeader, Vec<f32>)> {
     let size = prop_oneof![3 => prop::sample::select(vec![2u32, 4, 10]), 3 => 0u32..6, 1 => edge_u32()];
-    (edge_u64(), edge_u64(), prop_oneof![2 => 0u32..2, 1 => edge_u32()], prop_oneof![4 => 0u32..5, 1 => edge_u32()], prop::array::uniform9(size), prop_oneof![2 => 0u32..2, 1 => edge_u32()]).prop_flat_map(
-        |(version, updates, done, layers, sizes, gaussian)| {
-            let h = WeightsHeader { version, updates, done, layers, sizes, gaussian };
+    (edge_u64(), edge_u64(), prop_oneof![2 => 0u32..2, 1 => edge_u32()], prop_oneof![4 => 0u32..5, 1 => edge_u32()], prop::array::uniform9(size), prop_oneof![2 => 0u32..4, 1 => edge_u32()]).prop_flat_map(
+        |(version, updates, done, layers, sizes, head)| {
+            let h = WeightsHeader { version, updates, done, layers, sizes, head };
             let len = match shm::weights_len(&h).filter(|&n| n <= 4096) {
                 Some(n) => prop_oneof![3 => Just(n), 1 => 0usize..128].boxed(),
                 None => (0usize..128).boxed(),
@@ -281,8 +285,11 @@ proptest! {
     /// The actor's shared-memory edge: a weights sample.
     #[test]
     fn shm_weights_samples((header, payload) in shm_weights()) {
-        if let Ok(w) = shm::weights_from_sample(&header, &payload) {
+        let got = shm::weights_from_sample(&header, &payload);
+        prop_assert!(header.head <= 2 || got.is_err(), "head {} is no head", header.head);
+        if let Ok(w) = got {
             prop_assert_eq!(w.policy.layers.len(), header.layers as usize);
+            prop_assert_eq!(w.policy.head.is_stochastic(), header.head != 0);
             assert_runs(w);
         }
     }

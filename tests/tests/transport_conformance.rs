@@ -602,7 +602,7 @@ fn weights_arrive_as_published(kind: TransportKind) {
         }
     };
     let (w, _) = poll(&mut t, 0);
-    assert_eq!((w.policy.layers.clone(), w.policy.gaussian, w.done), (l.policy.layers.clone(), false, false));
+    assert_eq!((w.policy.layers.clone(), w.policy.head, w.done), (l.policy.layers.clone(), awet_common::mlp::Head::Deterministic, false));
     let mut next = l.policy.clone();
     for v in &mut next.layers[0].weight {
         *v += 0.125;

@@ -23,7 +23,7 @@ mod state;
 mod threads;
 mod update;
 
-use awet_common::mlp::MlpPolicy;
+use awet_common::mlp::{Head, MlpPolicy};
 use burn::module::Module;
 use burn::optim::GradientsParams;
 use burn::optim::ModuleOptimizer;
@@ -35,7 +35,7 @@ use rand_distr::{Distribution, Normal};
 use crate::adam::FusedAdam;
 use crate::awet;
 use crate::buffer::{AgentBuffer, Batch, ExpertBuffer};
-use crate::config::{Algo, Config, Preset, Rlfd};
+use crate::config::{Algo, AwacPolicy, Config, Preset, Rlfd};
 use crate::fpu::FlushDenormals;
 use crate::nets::{matrix, Actor, Critic};
 
@@ -109,6 +109,16 @@ pub struct Agent {
 }
 
 /// `batch` rows of D_A ∪ D_E split in proportion to the buffers' sizes (rounded).
+/// The form of `cfg`'s policy: SAC's tanh-Gaussian, or AWAC's unsquashed Gaussian where
+/// `rlfd.awac_policy` asks for it; deterministic for DDPG and TD3.
+pub fn policy_head(cfg: &Config) -> Head {
+    match (cfg.algo, cfg.rlfd.method, cfg.rlfd.awac_policy) {
+        (Algo::Sac, Rlfd::Awac, AwacPolicy::Gaussian) => Head::Gaussian,
+        (Algo::Sac, _, _) => Head::TanhGaussian,
+        _ => Head::Deterministic,
+    }
+}
+
 fn union_split(batch: usize, agent_len: usize, expert_len: usize) -> BatchSizes {
     let n_e = (batch as f64 * expert_len as f64 / (expert_len + agent_len).max(1) as f64).round() as usize;
     BatchSizes { agent: batch - n_e, expert: n_e }
@@ -182,6 +192,11 @@ impl Agent {
         self.cfg.algo == Algo::Sac
     }
 
+    /// The policy's form ([`policy_head`]).
+    fn head(&self) -> Head {
+        policy_head(&self.cfg)
+    }
+
     /// SAC's current entropy temperature α. AWAC on SAC has none (α = 0, never tuned): its
     /// actor is fitted by weighted likelihood, with no entropy term to balance a temperature.
     pub fn alpha(&self) -> f64 {
@@ -211,7 +226,7 @@ impl Agent {
         }
         let rows = s.dims()[0];
         let eps = self.normal(rows, 1.0, &self.device.clone());
-        let p = awet::tanh_gaussian(self.actor.mlp.forward(s), eps, self.act_dim);
+        let p = awet::draw(self.actor.mlp.forward(s), eps, self.act_dim, self.head());
         PolicyActions { q: p.action, bc: p.mean_action, log_prob: Some(p.log_prob) }
     }
 
@@ -268,8 +283,7 @@ impl Agent {
         if let (Some(norm), Some(first)) = (&self.obs_norm, layers.first_mut()) {
             *first = norm.fold(std::mem::take(first));
         }
-        let policy = MlpPolicy::from_layers(layers);
-        if self.sac() { policy.into_gaussian() } else { policy }
+        MlpPolicy::from_layers(layers).with_head(self.head())
     }
 
     fn states(&self, b: &Batch, next: bool, device: &Device) -> Tensor<2> {

@@ -173,7 +173,7 @@ fn sac_updates_actor_every_step_and_tunes_alpha() {
     assert_ne!(loss[0], loss[1]);
     let mut a = agent("sac");
     let p = a.policy();
-    assert!(p.gaussian && p.act_dim() == 2 && p.layers.last().map(|l| l.output) == Some(4));
+    assert!(p.head == awet_common::mlp::Head::TanhGaussian && p.act_dim() == 2 && p.layers.last().map(|l| l.output) == Some(4));
     let mut rng = ChaCha8Rng::seed_from_u64(2);
     let sizes = a.batch_sizes();
     let m = a.update(&batch(&mut rng, sizes.agent), &batch(&mut rng, sizes.expert));
@@ -219,6 +219,14 @@ fn rlfd_losses() {
     let mut awac_sac = rlfd_agent("awac", "algo=\"sac\"");
     let m = awac_sac.update(&b_a, &b_e);
     assert!(m.actor_loss.is_some_and(f64::is_finite) && m.alpha.is_none() && awac_sac.alpha() == 0.0, "{m:?}");
+    // The unsquashed Gaussian: its policy goes out as such, and the same networks and batch give
+    // the actor loss another value (the likelihood of the actions themselves, not through atanh).
+    let mut gaussian = rlfd_agent("awac", "algo=\"sac\"");
+    gaussian.cfg.rlfd.awac_policy = crate::config::AwacPolicy::Gaussian;
+    let p = gaussian.policy();
+    assert!(p.head == awet_common::mlp::Head::Gaussian && p.act_dim() == 2, "{:?}", p.head);
+    let g = gaussian.update(&b_a, &b_e);
+    assert!(g.actor_loss.is_some_and(f64::is_finite) && g.actor_loss != m.actor_loss && g.critic_loss != m.critic_loss, "{g:?} vs {m:?}");
 }
 
 /// Freezing the critics for an actor step computes no critic gradient and leaves the

@@ -43,7 +43,7 @@ impl Agent {
                 // a' ~ π(·|s') from the current policy (SAC has no target actor), with no graph.
                 let eps = self.normal(n_a, 1.0, &plain);
                 let head = self.actor.mlp.plain_copy(&plain).forward(s2.clone());
-                let p = awet::tanh_gaussian(head, eps, self.act_dim);
+                let p = awet::draw(head, eps, self.act_dim, self.head());
                 let (q1, q2) = self.target_qs(s2, p.action, parallel);
                 awet::sac_target(r, done, q1, q2, p.log_prob, self.alpha(), on.gamma)
             }
@@ -168,7 +168,7 @@ impl Agent {
                         let a_rows = self.actions(agent, &dev);
                         let w = awet::awac_weights(self.q_min(s_a.clone(), a_rows.clone()), self.q_min(s_a.clone(), pa.q), rlfd.awac_lambda, rlfd.awac_weights);
                         let log_lik = if self.sac() {
-                            awet::tanh_gaussian_log_prob(self.actor.mlp.forward(s_a), a_rows, self.act_dim)
+                            awet::log_prob_of(self.actor.mlp.forward(s_a), a_rows, self.act_dim, self.head())
                         } else {
                             (pa.bc - a_rows).square().sum_dim(1).neg()
                         };

@@ -358,6 +358,10 @@ pub struct RlfdConfig {
     /// AWAC: how the weights are formed from `A / λ` (optional; `softmax`).
     #[serde(default, skip_serializing_if = "AwacWeights::is_softmax")]
     pub awac_weights: AwacWeights,
+    /// AWAC: the policy's form and the likelihood its actor loss takes (optional;
+    /// `tanh_gaussian`).
+    #[serde(default, skip_serializing_if = "AwacPolicy::is_tanh_gaussian")]
+    pub awac_policy: AwacPolicy,
     /// DDPGfD: n of Večerík et al.'s n-step return loss, added to the 1-step loss with weight
     /// [`RlfdConfig::n_step_weight`] (optional; 1: the 1-step loss alone).
     #[serde(default = "one_step", skip_serializing_if = "is_one_step")]
@@ -397,6 +401,28 @@ pub enum AwacWeights {
 impl AwacWeights {
     fn is_softmax(&self) -> bool {
         *self == AwacWeights::Softmax
+    }
+}
+
+/// AWAC's stochastic policy (`algo = "sac"`'s network, its last layer `[m, ℓ]`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AwacPolicy {
+    /// SAC's tanh-squashed Gaussian, `a = tanh(m + σ ε)`, log σ = ℓ in [−20, 2]; the
+    /// likelihood of a stored action through `atanh` of it.
+    #[default]
+    TanhGaussian,
+    /// The Gaussian of AWAC's reference implementations (rlkit's `GaussianPolicy`, d3rlpy's
+    /// non-squashed normal policy): mean `tanh(m)`, log σ = −6 + 6 · sigmoid(ℓ); the likelihood
+    /// of the stored action itself; exploration `clip(mean + σ ε, −1, 1)`. σ depends on the
+    /// state here (rlkit's `std_architecture = "shared"`; its AWAC examples and d3rlpy learn one
+    /// σ per action dimension).
+    Gaussian,
+}
+
+impl AwacPolicy {
+    fn is_tanh_gaussian(&self) -> bool {
+        *self == AwacPolicy::TanhGaussian
     }
 }
 
@@ -588,6 +614,9 @@ impl Config {
         check(r.awac_lambda > 0.0 && r.awac_lambda.is_finite(), "rlfd.awac_lambda", "positive", r.awac_lambda)?;
         check((1..=on.episode_steps).contains(&r.n_step), "rlfd.n_step", "between 1 and online.episode_steps", r.n_step)?;
         check(r.n_step_weight >= 0.0 && r.n_step_weight.is_finite(), "rlfd.n_step_weight", ">= 0", r.n_step_weight)?;
+        if r.awac_policy != AwacPolicy::TanhGaussian && (r.method != Rlfd::Awac || self.algo != Algo::Sac) {
+            return Err("rlfd.awac_policy = \"gaussian\" is AWAC's policy form: it needs rlfd.method = \"awac\" and algo = \"sac\"".into());
+        }
         if r.n_step > 1 && (r.method != Rlfd::Ddpgfd || self.algo != Algo::Ddpg) {
             return Err(format!("rlfd.n_step = {} is DDPGfD's n-step loss: it needs rlfd.method = \"ddpgfd\" and algo = \"ddpg\"", r.n_step));
         }
@@ -626,6 +655,7 @@ fn fill_optional(value: &mut toml::Table) {
     put(Some("service"), "idle_warn_s", Some(toml::Value::Integer(default_idle_warn_s() as i64)));
     put(Some("awet"), "q_norm", toml::Value::try_from(QNorm::default()).ok());
     put(Some("rlfd"), "awac_weights", toml::Value::try_from(AwacWeights::default()).ok());
+    put(Some("rlfd"), "awac_policy", toml::Value::try_from(AwacPolicy::default()).ok());
     put(Some("rlfd"), "n_step", Some(toml::Value::Integer(1)));
     put(Some("rlfd"), "n_step_weight", Some(toml::Value::Float(1.0)));
     put(Some("network"), "update", toml::Value::try_from(UpdatePath::default()).ok());

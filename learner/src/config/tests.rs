@@ -78,6 +78,16 @@ fn overrides_and_validation() {
     assert!(e.ends_with("rlfd.n_step = 5 is DDPGfD's n-step loss: it needs rlfd.method = \"ddpgfd\" and algo = \"ddpg\""), "{e}");
     let e = load_with(&["awet.enabled=false", "rlfd.method=\"ddpgfd\"", "algo=\"td3\"", "rlfd.n_step=5"]).err().unwrap_or_default();
     assert!(e.contains("it needs rlfd.method = \"ddpgfd\" and algo = \"ddpg\""), "{e}");
+    let awac = ["awet.enabled=false", "rlfd.method=\"awac\"", "algo=\"sac\""];
+    assert_eq!(load_with(&awac).expect("valid").rlfd.awac_policy, AwacPolicy::TanhGaussian);
+    let c = load_with(&[&awac[..], &["rlfd.awac_policy=\"gaussian\""]].concat()).expect("valid");
+    assert_eq!(c.rlfd.awac_policy, AwacPolicy::Gaussian);
+    let e = load_with(&["awet.enabled=false", "rlfd.method=\"awac\"", "algo=\"td3\"", "rlfd.awac_policy=\"gaussian\""]).err().unwrap_or_default();
+    assert!(e.contains("it needs rlfd.method = \"awac\" and algo = \"sac\""), "{e}");
+    let e = load_with(&["rlfd.awac_policy=\"gaussian\""]).err().unwrap_or_default();
+    assert!(e.contains("rlfd.awac_policy"), "{e}");
+    let e = load_with(&[&awac[..], &["rlfd.awac_policy=\"beta\""]].concat()).err().unwrap_or_default();
+    assert!(e.contains("unknown variant `beta`") && e.contains("rlfd.awac_policy"), "{e}");
 }
 
 /// What `--print-config` writes (the text every run's hash is taken of) loads back to the

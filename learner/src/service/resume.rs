@@ -211,7 +211,7 @@ pub(super) fn restore(cfg: &Config, run_dir: &std::path::Path, path: &std::path:
             layers.push((shape, w, b));
         }
         let policy = MlpPolicy::from_layers(layers);
-        evaluations.push((kept, updates, if cfg.algo == crate::config::Algo::Sac { policy.into_gaussian() } else { policy }));
+        evaluations.push((kept, updates, policy.with_head(crate::agent::policy_head(cfg))));
     }
     Ok(Restored { out, offline, looping: s.looping, evaluations, version })
 }
