@@ -108,7 +108,6 @@ pub struct Agent {
     dense: Option<dense_update::DenseState>,
 }
 
-/// `batch` rows of D_A ∪ D_E split in proportion to the buffers' sizes (rounded).
 /// The form of `cfg`'s policy: SAC's tanh-Gaussian, or AWAC's unsquashed Gaussian where
 /// `rlfd.awac_policy` asks for it; deterministic for DDPG and TD3.
 pub fn policy_head(cfg: &Config) -> Head {
@@ -119,6 +118,7 @@ pub fn policy_head(cfg: &Config) -> Head {
     }
 }
 
+/// `batch` rows of D_A ∪ D_E split in proportion to the buffers' sizes (rounded).
 fn union_split(batch: usize, agent_len: usize, expert_len: usize) -> BatchSizes {
     let n_e = (batch as f64 * expert_len as f64 / (expert_len + agent_len).max(1) as f64).round() as usize;
     BatchSizes { agent: batch - n_e, expert: n_e }
