@@ -192,6 +192,21 @@ impl Store {
     }
 
     fn sample_into(&self, len: usize, rng: &mut impl Rng, n: usize, out: &mut Batch) {
+        self.resize(n, out);
+        for k in 0..n {
+            self.copy_row(rng.random_range(0..len), out, k);
+        }
+    }
+
+    /// Rows `rows` (store indices), in order.
+    fn gather(&self, rows: &[usize], out: &mut Batch) {
+        self.resize(rows.len(), out);
+        for (k, &i) in rows.iter().enumerate() {
+            self.copy_row(i, out, k);
+        }
+    }
+
+    fn resize(&self, n: usize, out: &mut Batch) {
         out.len = n;
         out.obs.resize(n * self.obs_dim, 0.0);
         out.next_obs.resize(n * self.obs_dim, 0.0);
@@ -203,9 +218,6 @@ impl Store {
         out.rew_n.resize(m, 0.0);
         out.next_obs_n.resize(m * self.obs_dim, 0.0);
         out.disc_n.resize(m, 0.0);
-        for k in 0..n {
-            self.copy_row(rng.random_range(0..len), out, k);
-        }
     }
 }
 
@@ -304,6 +316,11 @@ impl ExpertBuffer {
 
     pub fn sample_into(&self, rng: &mut impl Rng, n: usize, out: &mut Batch) {
         self.store.sample_into(self.len(), rng, n, out);
+    }
+
+    /// Rows `rows` of D_E, in order (prioritised replay).
+    pub fn gather(&self, rows: &[usize], out: &mut Batch) {
+        self.store.gather(rows, out);
     }
 
     /// Mean Monte-Carlo return over D_E.
@@ -410,6 +427,21 @@ impl AgentBuffer {
 
     pub fn sample_into(&self, rng: &mut impl Rng, n: usize, out: &mut Batch) {
         self.store.sample_into(self.len, rng, n, out);
+    }
+
+    /// Slots `slots` of the ring (each below [`AgentBuffer::capacity`] and written), in order
+    /// (prioritised replay).
+    pub fn gather(&self, slots: &[usize], out: &mut Batch) {
+        self.store.gather(slots, out);
+    }
+
+    /// The next slot to write and the transitions held.
+    pub fn position(&self) -> (usize, usize) {
+        (self.head, self.len)
+    }
+
+    pub fn capacity(&self) -> usize {
+        self.capacity
     }
 
     /// Transition `i` in the order stored (0: the oldest still held): obs, action, reward,

@@ -13,6 +13,7 @@
 //! - [`metrics`]: the Prometheus endpoint (`learner --metrics ADDR`).
 //! - [`offline`]: what both learners do before the online stage: demonstrations, D_E, S_th,
 //!   the offline pre-training, the ET check.
+//! - [`per`]: DDPGfD's prioritised replay over D_E ∪ D_A.
 //! - [`report`]: `report.json` and the per-episode means of the update metrics.
 //! - [`error`]: why a run could not go on.
 //! - [`trainer`]: the single-process trainer (the paper's loop).
@@ -37,6 +38,7 @@ pub mod malloc;
 pub mod metrics;
 pub mod nets;
 pub mod offline;
+pub mod per;
 pub mod report;
 pub mod resume;
 pub mod rundir;

@@ -6,7 +6,8 @@
 //! - stopped with SIGTERM: it exits 0 with a checkpoint, the policy so far and
 //!   `"status": "interrupted"`; a resume with a changed config is refused naming the field, and
 //!   one with a safe change goes on and ends bit for bit as the uninterrupted run;
-//! - a run directory that holds a run is refused without `--resume`, naming the flag.
+//! - a run directory that holds a run is refused without `--resume`, naming the flag;
+//! - DDPGfD with n-step returns and prioritised replay, killed and resumed, ends bit for bit.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -155,6 +156,27 @@ fn sigterm_writes_a_checkpoint_and_the_resumed_run_ends_bit_for_bit() {
     assert!(ok, "the resumed run failed");
     assert_eq!(read_json(&run.join("report.json"))["status"], "done");
     assert_eq!(&fingerprint_run(&run), want, "the resumed run's output differs from the uninterrupted run's");
+}
+
+/// DDPGfD with everything it checkpoints beyond the bases' state: the n-step columns of D_A and
+/// D_E and the prioritised replay's priorities. Killed once between checkpoints and resumed,
+/// it ends bit for bit as its uninterrupted run.
+#[test]
+fn ddpgfd_with_n_step_and_prioritized_replay_resumes_bit_for_bit() {
+    const DDPGFD: [&str; 6] = ["algo=\"ddpg\"", "awet.enabled=false", "rlfd.method=\"ddpgfd\"", "rlfd.n_step=5", "rlfd.prioritized=true", "rlfd.per.alpha=0.6"];
+    let (demos, _) = reference();
+    let dir = scratch("ddpgfd");
+    let (whole, run) = (dir.join("whole"), dir.join("run"));
+    let (ok, _) = learner(&whole, demos, false, &DDPGFD).finish(Duration::from_secs(600));
+    assert!(ok, "the uninterrupted DDPGfD run failed");
+    let mut rng = rng();
+    let mut p = learner(&run, demos, false, &DDPGFD);
+    assert!(wait_then_pause(&mut p, &run, 6, &mut rng), "the run ended before the kill");
+    p.signal("KILL");
+    let _ = p.finish(Duration::from_secs(10));
+    let (ok, _) = learner(&run, demos, true, &DDPGFD).finish(Duration::from_secs(600));
+    assert!(ok, "the resumed DDPGfD run failed");
+    assert_eq!(fingerprint_run(&run), fingerprint_run(&whole), "the resumed run's output differs from the uninterrupted run's");
 }
 
 /// Waits (at most 120 s) for `p` to exit; its exit code and log.

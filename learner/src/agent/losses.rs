@@ -26,6 +26,9 @@ pub(super) struct CriticInputs {
     pub(super) expert: Option<(Tensor<2>, Tensor<2>, Tensor<2>)>,
     /// DDPGfD's n-step target on B_A and the weight λ1 of its loss, added to the 1-step loss.
     pub(super) y_n: Option<(Tensor<2>, f64)>,
+    /// Prioritised replay's importance-sampling weights of B_A's rows (`[rows, 1]`): the TD
+    /// losses become weighted means, and the pass returns each row's TD error.
+    pub(super) row_weights: Option<Tensor<2>>,
 }
 
 /// One critic's forward passes: its TD loss on B_A, its Monte-Carlo loss on B_E (with AWET)
@@ -36,6 +39,8 @@ pub(super) struct CriticPass {
     pub(super) l_be: Option<Tensor<1>>,
     pub(super) q_mean_a: f64,
     pub(super) q_mean_e: f64,
+    /// `Q(s, a) − y` per B_A row, where the inputs carry row weights.
+    pub(super) td: Option<Vec<f32>>,
 }
 
 /// One share of a deterministic actor step (TD3 and DDPG bases): some rows of B_A's states and
@@ -118,9 +123,15 @@ pub(super) fn actor_share_grads(actor: &Actor, loss: Tensor<1>) -> (f64, Gradien
 pub(super) fn critic_pass(critic: &Critic, x: &CriticInputs) -> CriticPass {
     let q_a = critic.forward(x.s_a.clone(), x.a_a.clone());
     let q_mean_a = scalar(q_a.clone().mean());
-    let l_ba = (q_a.clone() - x.y.clone()).square().mean();
+    let weighted = |sq: Tensor<2>| match &x.row_weights {
+        Some(w) => (sq * w.clone()).mean(),
+        None => sq.mean(),
+    };
+    let err = q_a.clone() - x.y.clone();
+    let td = x.row_weights.as_ref().map(|_| err.clone().into_data().try_to_vec::<f32>().unwrap_or_default());
+    let l_ba = weighted(err.square());
     let l_ba = match &x.y_n {
-        Some((y_n, w)) => l_ba + (q_a - y_n.clone()).square().mean().mul_scalar(*w),
+        Some((y_n, w)) => l_ba + weighted((q_a - y_n.clone()).square()).mul_scalar(*w),
         None => l_ba,
     };
     let (l_be, q_mean_e) = match &x.expert {
@@ -131,7 +142,7 @@ pub(super) fn critic_pass(critic: &Critic, x: &CriticInputs) -> CriticPass {
         }
         None => (None, f64::NAN),
     };
-    CriticPass { l_ba, l_be, q_mean_a, q_mean_e }
+    CriticPass { l_ba, l_be, q_mean_a, q_mean_e, td }
 }
 
 /// The critics' losses of one update: one per critic (each depends on its own critic only),

@@ -38,6 +38,7 @@ use crate::buffer::{AgentBuffer, Batch, ExpertBuffer};
 use crate::config::{Algo, AwacPolicy, Config, Preset, Rlfd};
 use crate::fpu::FlushDenormals;
 use crate::nets::{matrix, Actor, Critic};
+use crate::per::{PerParams, Prioritized};
 
 use crate::adam::ScalarAdam;
 
@@ -106,6 +107,8 @@ pub struct Agent {
     /// The dense update's networks and optimizers, ahead of the burn modules while it runs
     /// (`network.update = "dense"`; see [`dense_update`]).
     dense: Option<dense_update::DenseState>,
+    /// DDPGfD's prioritised replay (`rlfd.prioritized`), made at the first draw.
+    per: Option<Prioritized>,
 }
 
 /// The form of `cfg`'s policy: SAC's tanh-Gaussian, or AWAC's unsquashed Gaussian where
@@ -173,6 +176,7 @@ impl Agent {
             alpha_opt: ScalarAdam::default(),
             joined: Batch::default(),
             obs_norm: None,
+            per: None,
             threads: update_threads(),
             dense: None,
         }
@@ -190,6 +194,12 @@ impl Agent {
 
     fn sac(&self) -> bool {
         self.cfg.algo == Algo::Sac
+    }
+
+    /// `[rlfd.per]`'s constants.
+    fn per_params(&self) -> PerParams {
+        let p = &self.cfg.rlfd.per;
+        PerParams { alpha: p.alpha, beta: p.beta, eps: p.eps, eps_demo: p.eps_demo }
     }
 
     /// The policy's form ([`policy_head`]).
@@ -382,6 +392,7 @@ impl Agent {
             y: y.clone(),
             expert: expert.map(|e| (self.states(e, false, dev), self.actions(e, dev), matrix(&e.q_e, e.len, 1, dev))),
             y_n: None,
+            row_weights: None,
         }
     }
 
@@ -411,7 +422,13 @@ impl Agent {
     /// Samples one update's batches: `batch_sizes` rows of D_A and D_E, or for the RLfD
     /// baselines a batch of `online.batch_size` drawn from D_A ∪ D_E in proportion to their
     /// sizes (the demonstrations are part of the replay buffer).
-    pub fn sample(&self, rng: &mut ChaCha8Rng, d_a: &AgentBuffer, d_e: Option<&ExpertBuffer>, batch_a: &mut Batch, batch_e: &mut Batch) {
+    /// With `rlfd.prioritized`, the batch is drawn by priority ([`crate::per`]).
+    pub fn sample(&mut self, rng: &mut ChaCha8Rng, d_a: &AgentBuffer, d_e: Option<&ExpertBuffer>, batch_a: &mut Batch, batch_e: &mut Batch) {
+        if let (true, Some(e)) = (self.cfg.rlfd.prioritized, d_e) {
+            let params = self.per_params();
+            let per = self.per.get_or_insert_with(|| Prioritized::new(params, e.len(), d_a.capacity()));
+            return per.sample(rng, self.cfg.online.batch_size, d_a, e, batch_a, batch_e);
+        }
         let sizes = match (self.cfg.rlfd.method, d_e) {
             (Rlfd::None, _) | (_, None) => self.batch_sizes(),
             (_, Some(e)) => union_split(self.cfg.online.batch_size, d_a.len(), e.len()),

@@ -1,6 +1,6 @@
 //! The agent's part of a checkpoint: the six networks, the three Adam states (moments and step
 //! counts), SAC's log α and its optimizer, the update count, the input scaling and the agent's
-//! RNG (target smoothing and SAC's noise). Tensors are named `NET/LAYER/weight|bias` and
+//! RNG (target smoothing and SAC's noise), and DDPGfD's replay priorities. Tensors are named `NET/LAYER/weight|bias` and
 //! `NET_opt/LAYER/weight|bias/FIELD`; a restored agent continues bit for bit.
 
 use std::collections::BTreeMap;
@@ -18,6 +18,7 @@ use crate::adam::ScalarAdam;
 use crate::checkpoint::{CheckpointError, Tensors};
 use crate::dense::DenseMlp;
 use crate::nets::Mlp;
+use crate::per::{PerState, Prioritized};
 
 /// An RNG stream's position (ChaCha8: seed, stream, word position).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -53,6 +54,9 @@ pub struct AgentState {
     obs_norm: Option<(Vec<f32>, Vec<f32>)>,
     /// Each optimizer's scalar entries (step counts), by parameter name.
     optimizers: BTreeMap<String, BTreeMap<String, Scalar>>,
+    /// DDPGfD's prioritised replay, once it has drawn (its priorities: `per/priorities`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    per: Option<PerState>,
 }
 
 const NETS: [&str; 6] = ["actor", "actor_target", "critic1", "critic2", "critic1_target", "critic2_target"];
@@ -91,6 +95,7 @@ impl Agent {
         if let Some(d) = &self.dense {
             write_dense(d, t, &mut s);
         }
+        s.per = self.per.as_ref().map(|p| p.save(t));
         Ok(s)
     }
 
@@ -155,6 +160,7 @@ impl Agent {
             alpha_opt: self.alpha_opt,
             obs_norm: self.obs_norm.as_ref().map(|n| (n.mean.clone(), n.scale.clone())),
             optimizers,
+            per: None,
         })
     }
 
@@ -162,6 +168,10 @@ impl Agent {
     pub fn load_state(&mut self, t: &Tensors, s: &AgentState) -> Result<(), CheckpointError> {
         // The dense state, if any, is rebuilt from the restored modules on the next update.
         self.dense = None;
+        self.per = match &s.per {
+            Some(p) => Some(Prioritized::restore(self.per_params(), t, p)?),
+            None => None,
+        };
         self.load_burn_state(t, s)
     }
 

@@ -229,6 +229,65 @@ fn rlfd_losses() {
     assert!(g.actor_loss.is_some_and(f64::is_finite) && g.actor_loss != m.actor_loss && g.critic_loss != m.critic_loss, "{g:?} vs {m:?}");
 }
 
+/// DDPGfD with prioritised replay: the agent draws by priority, weights the critic's rows,
+/// moves the priorities by the TD errors, and a checkpoint of it continues the same draws.
+#[test]
+fn ddpgfd_prioritized_replay() {
+    use awet_common::demos::DemoSet;
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let rows = 60;
+    let mut v = |k: usize| (0..k).map(|_| rng.random_range(-1.0f64..1.0)).collect::<Vec<_>>();
+    let demos = DemoSet {
+        task: awet_common::tasks::TaskName::Reacher,
+        obs_dim: 10,
+        act_dim: 2,
+        observations: v(rows * 10),
+        next_observations: v(rows * 10),
+        actions: v(rows * 2),
+        rewards: v(rows),
+        terminations: vec![false; rows],
+        truncations: (0..rows).map(|i| i % 6 == 5).collect(),
+        episode_lengths: vec![6; 10],
+        episode_seeds: (0..10).collect(),
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(6);
+    let d_e = ExpertBuffer::new(&demos, 10, 0.98, crate::config::QeTail::Eq1, &mut rng);
+    let mut d_a = AgentBuffer::new(10, 2, 1000);
+    let b = batch(&mut rng, 40);
+    for i in 0..b.len {
+        d_a.push(&b.obs[i * 10..(i + 1) * 10], &b.act[i * 2..(i + 1) * 2], b.rew[i], &b.next_obs[i * 10..(i + 1) * 10], false);
+    }
+    let mut a = rlfd_agent("ddpgfd", "rlfd.prioritized=true");
+    let (mut b_a, mut b_e) = (Batch::default(), Batch::default());
+    for _ in 0..3 {
+        a.sample(&mut rng, &d_a, Some(&d_e), &mut b_a, &mut b_e);
+        assert_eq!(b_a.len + b_e.len, 100);
+        let m = a.update(&b_a, &b_e);
+        assert!(m.critic_loss[0].is_finite() && m.actor_loss.is_some_and(f64::is_finite), "{m:?}");
+    }
+    let weights = a.per.as_ref().map(|p| p.weights.clone()).unwrap_or_default();
+    assert!(weights.iter().any(|&w| w < 1.0) && weights.iter().all(|&w| w > 0.0 && w <= 1.0), "priorities moved apart: {weights:?}");
+    let mut t = crate::checkpoint::Tensors::default();
+    let s = a.save_state(&mut t).expect("save");
+    let mut back = rlfd_agent("ddpgfd", "rlfd.prioritized=true");
+    back.load_state(&t, &s).expect("load");
+    let (mut r1, mut r2) = (ChaCha8Rng::seed_from_u64(7), ChaCha8Rng::seed_from_u64(7));
+    let (mut c_a, mut c_e) = (Batch::default(), Batch::default());
+    a.sample(&mut r1, &d_a, Some(&d_e), &mut b_a, &mut b_e);
+    back.sample(&mut r2, &d_a, Some(&d_e), &mut c_a, &mut c_e);
+    assert_eq!((b_a.obs.clone(), b_e.obs.clone()), (c_a.obs.clone(), c_e.obs.clone()));
+    assert_eq!(a.update(&b_a, &b_e).critic_loss, back.update(&c_a, &c_e).critic_loss);
+    // The weights are in the critic loss: the same networks and rows without a draw of their
+    // own (a restored agent has none, so it weights nothing) give another loss.
+    let mut t = crate::checkpoint::Tensors::default();
+    let s = a.save_state(&mut t).expect("save");
+    let mut unweighted = rlfd_agent("ddpgfd", "rlfd.prioritized=true");
+    unweighted.load_state(&t, &s).expect("load");
+    a.sample(&mut r1, &d_a, Some(&d_e), &mut b_a, &mut b_e);
+    let (lw, lu) = (a.update(&b_a, &b_e).critic_loss[0], unweighted.update(&b_a, &b_e).critic_loss[0]);
+    assert!(lw.is_finite() && lu.is_finite() && lw != lu, "{lw} vs {lu}");
+}
+
 /// Freezing the critics for an actor step computes no critic gradient and leaves the
 /// actor's gradient as it was (compared through one plain SGD step from the same weights).
 #[test]

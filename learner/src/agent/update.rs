@@ -63,9 +63,11 @@ impl Agent {
         let expert_rows = aw.enabled.then_some(expert);
         let mut in1 = self.critic_inputs(agent, expert_rows, &y);
         in1.y_n = y_n;
+        // Prioritised replay's weights, for the rows it drew (DDPGfD: one critic).
+        in1.row_weights = self.per.as_ref().filter(|p| p.weights.len() == n_a && !twin).map(|p| matrix(&p.weights, n_a, 1, &dev));
         let in2 = twin.then(|| self.critic_inputs(agent, expert_rows, &y));
         let s_a = in1.s_a.clone();
-        let (p1, p2) = match &in2 {
+        let (mut p1, p2) = match &in2 {
             Some(in2) => {
                 let (critic1, critic2) = (&self.critic1, &self.critic2);
                 both(parallel, || critic_pass(critic1, &in1), || critic_pass(critic2, in2))
@@ -77,6 +79,7 @@ impl Agent {
             }
         };
         let q_means_a = [p1.q_mean_a, p2.q_mean_a];
+        let td = p1.td.take();
 
         let mut m = UpdateMetrics::default();
         // The critics' losses: one per critic, or the reference preset's one loss over both.
@@ -133,6 +136,9 @@ impl Agent {
         if !m.critic_loss.iter().all(|v| v.is_finite()) {
             m.skipped = true;
             return m;
+        }
+        if let (Some(per), Some(td)) = (self.per.as_mut(), td) {
+            per.update(&td);
         }
 
         let delay = if self.cfg.algo == Algo::Td3 { on.policy_delay as u64 } else { 1 };

@@ -369,6 +369,45 @@ pub struct RlfdConfig {
     /// DDPGfD: λ1, the weight of the n-step loss (optional; 1).
     #[serde(default = "unit_weight", skip_serializing_if = "is_unit_weight")]
     pub n_step_weight: f64,
+    /// DDPGfD: prioritised replay over D_E ∪ D_A ([`crate::per`]) in place of uniform draws
+    /// (optional; false).
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub prioritized: bool,
+    /// DDPGfD's prioritised replay's constants (optional table).
+    #[serde(default, skip_serializing_if = "PerConfig::is_default")]
+    pub per: PerConfig,
+}
+
+fn is_false(b: &bool) -> bool {
+    !*b
+}
+
+/// `[rlfd.per]`: the constants of prioritised replay. The defaults are those of a public
+/// DDPGfD implementation (medipixel's `rl_algorithms`, its LunarLander config); Večerík et al.
+/// 2017 do not list theirs.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PerConfig {
+    /// α: priorities enter the draw as `p^α` (0: uniform).
+    pub alpha: f64,
+    /// β: the importance-sampling weights' exponent (1: full correction).
+    pub beta: f64,
+    /// ε: added to every priority.
+    pub eps: f64,
+    /// ε_D: added to the demonstrations' priorities.
+    pub eps_demo: f64,
+}
+
+impl Default for PerConfig {
+    fn default() -> Self {
+        PerConfig { alpha: 0.3, beta: 1.0, eps: 1e-6, eps_demo: 1.0 }
+    }
+}
+
+impl PerConfig {
+    fn is_default(&self) -> bool {
+        *self == PerConfig::default()
+    }
 }
 
 fn one_step() -> usize {
@@ -617,6 +656,14 @@ impl Config {
         if r.awac_policy != AwacPolicy::TanhGaussian && (r.method != Rlfd::Awac || self.algo != Algo::Sac) {
             return Err("rlfd.awac_policy = \"gaussian\" is AWAC's policy form: it needs rlfd.method = \"awac\" and algo = \"sac\"".into());
         }
+        if r.prioritized && r.method != Rlfd::Ddpgfd {
+            return Err("rlfd.prioritized = true is DDPGfD's prioritised replay: it needs rlfd.method = \"ddpgfd\"".into());
+        }
+        let per = &r.per;
+        check(per.alpha >= 0.0 && per.alpha.is_finite(), "rlfd.per.alpha", ">= 0", per.alpha)?;
+        check(per.beta >= 0.0 && per.beta.is_finite(), "rlfd.per.beta", ">= 0", per.beta)?;
+        check(per.eps > 0.0 && per.eps.is_finite(), "rlfd.per.eps", "positive", per.eps)?;
+        check(per.eps_demo >= 0.0 && per.eps_demo.is_finite(), "rlfd.per.eps_demo", ">= 0", per.eps_demo)?;
         if r.n_step > 1 && (r.method != Rlfd::Ddpgfd || self.algo != Algo::Ddpg) {
             return Err(format!("rlfd.n_step = {} is DDPGfD's n-step loss: it needs rlfd.method = \"ddpgfd\" and algo = \"ddpg\"", r.n_step));
         }
@@ -658,6 +705,8 @@ fn fill_optional(value: &mut toml::Table) {
     put(Some("rlfd"), "awac_policy", toml::Value::try_from(AwacPolicy::default()).ok());
     put(Some("rlfd"), "n_step", Some(toml::Value::Integer(1)));
     put(Some("rlfd"), "n_step_weight", Some(toml::Value::Float(1.0)));
+    put(Some("rlfd"), "prioritized", Some(toml::Value::Boolean(false)));
+    put(Some("rlfd"), "per", toml::Value::try_from(PerConfig::default()).ok());
     put(Some("network"), "update", toml::Value::try_from(UpdatePath::default()).ok());
 }
 

@@ -86,6 +86,16 @@ fn overrides_and_validation() {
     assert!(e.contains("it needs rlfd.method = \"awac\" and algo = \"sac\""), "{e}");
     let e = load_with(&["rlfd.awac_policy=\"gaussian\""]).err().unwrap_or_default();
     assert!(e.contains("rlfd.awac_policy"), "{e}");
+    let c = load_with(&[&ddpgfd[..], &["rlfd.prioritized=true", "rlfd.per.alpha=0.6"]].concat()).expect("valid");
+    assert!(c.rlfd.prioritized && c.rlfd.per.alpha == 0.6 && c.rlfd.per.beta == 1.0);
+    let e = load_with(&[&awac[..], &["rlfd.prioritized=true"]].concat()).err().unwrap_or_default();
+    assert!(e.contains("rlfd.prioritized") && e.contains("ddpgfd"), "{e}");
+    let e = load_with(&[&ddpgfd[..], &["rlfd.prioritized=true", "rlfd.per.eps=0"]].concat()).err().unwrap_or_default();
+    assert!(e.ends_with("rlfd.per.eps must be positive, got 0"), "{e}");
+    let e = load_with(&[&ddpgfd[..], &["rlfd.per.beta=nan"]].concat()).err().unwrap_or_default();
+    assert!(e.contains("rlfd.per.beta"), "{e}");
+    let e = load_with(&[&ddpgfd[..], &["rlfd.per.gamma=1"]].concat()).err().unwrap_or_default();
+    assert!(e.contains("gamma"), "an unknown key of [rlfd.per]: {e}");
     let e = load_with(&[&awac[..], &["rlfd.awac_policy=\"beta\""]].concat()).err().unwrap_or_default();
     assert!(e.contains("unknown variant `beta`") && e.contains("rlfd.awac_policy"), "{e}");
 }
