@@ -656,8 +656,8 @@ impl Config {
         if r.awac_policy != AwacPolicy::TanhGaussian && (r.method != Rlfd::Awac || self.algo != Algo::Sac) {
             return Err("rlfd.awac_policy = \"gaussian\" is AWAC's policy form: it needs rlfd.method = \"awac\" and algo = \"sac\"".into());
         }
-        if r.prioritized && r.method != Rlfd::Ddpgfd {
-            return Err("rlfd.prioritized = true is DDPGfD's prioritised replay: it needs rlfd.method = \"ddpgfd\"".into());
+        if r.prioritized && (r.method != Rlfd::Ddpgfd || self.algo != Algo::Ddpg) {
+            return Err("rlfd.prioritized = true is DDPGfD's prioritised replay: it needs rlfd.method = \"ddpgfd\" and algo = \"ddpg\"".into());
         }
         let per = &r.per;
         check(per.alpha >= 0.0 && per.alpha.is_finite(), "rlfd.per.alpha", ">= 0", per.alpha)?;

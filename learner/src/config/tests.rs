@@ -90,6 +90,8 @@ fn overrides_and_validation() {
     assert!(c.rlfd.prioritized && c.rlfd.per.alpha == 0.6 && c.rlfd.per.beta == 1.0);
     let e = load_with(&[&awac[..], &["rlfd.prioritized=true"]].concat()).err().unwrap_or_default();
     assert!(e.contains("rlfd.prioritized") && e.contains("ddpgfd"), "{e}");
+    let e = load_with(&["awet.enabled=false", "rlfd.method=\"ddpgfd\"", "algo=\"td3\"", "rlfd.prioritized=true"]).err().unwrap_or_default();
+    assert!(e.contains("algo = \"ddpg\""), "one critic's TD errors set the priorities: {e}");
     let e = load_with(&[&ddpgfd[..], &["rlfd.prioritized=true", "rlfd.per.eps=0"]].concat()).err().unwrap_or_default();
     assert!(e.ends_with("rlfd.per.eps must be positive, got 0"), "{e}");
     let e = load_with(&[&ddpgfd[..], &["rlfd.per.beta=nan"]].concat()).err().unwrap_or_default();
