@@ -643,6 +643,27 @@ fn after_the_end_a_rollout_is_refused_as_late(kind: TransportKind) {
 /// backpressure) leave nothing behind: no thread per call, and none of their rollouts is stored
 /// once the owner serves again (the queued one is dropped and counted as abandoned, the waiting
 /// ones leave the queue). A real actor's rollout is then stored as usual.
+/// A stopped learner gives its port back whole. Its shared-memory services are named after the
+/// port, and the OS may hand a freed port to the next learner in the same process (the suites do
+/// this all day): that learner must make them again and serve shared-memory actors on them.
+#[test]
+fn a_stopped_learners_port_serves_the_next_learner() {
+    let first = Learner::start();
+    let port = first.service.bound.port();
+    let mut t = first.transport(TransportKind::Shm, 0);
+    assert_eq!(t.ship(&rollout(first.dims, 0, 0)), Ok(Flow::Continue));
+    first.wait_for("one stored", |s| s.episodes_kept == 1);
+    drop(t);
+    first.end();
+    let listen = format!("service.listen=\"127.0.0.1:{port}\"");
+    let l = Learner::start_with(&[&listen]);
+    let mut t = l.transport(TransportKind::Shm, 0);
+    assert_eq!(t.ship(&rollout(l.dims, 0, 0)), Ok(Flow::Continue));
+    let s = l.wait_for("one stored on the same port", |s| s.episodes_kept == 1);
+    assert_eq!(actor_status(&s, 0).transport, TransportKind::Shm);
+    l.end();
+}
+
 #[test]
 fn abandoned_grpc_calls_leave_nothing_behind() {
     use awet_common::protocol::ActorMessage;

@@ -204,9 +204,8 @@ impl Server {
         Ok(Server { task, stop })
     }
 
-    /// Gives actors a moment to read the final weights and acks, then stops serving.
+    /// Stops serving (the caller has given actors their moment to read the final weights and acks).
     pub(super) fn stop(self, runtime: tokio::runtime::Runtime) {
-        std::thread::sleep(Duration::from_millis(500));
         let _ = self.stop.send(());
         // Graceful shutdown waits for open connections; a client that keeps one open gets 2 s.
         let _ = runtime.block_on(async { tokio::time::timeout(Duration::from_secs(2), self.task).await });

@@ -281,8 +281,30 @@ pub struct Service {
     /// The address the gRPC server listens on.
     pub bound: SocketAddr,
     broadcast: Broadcast,
+    /// Before `server` and `runtime`: dropped first, the shared-memory thread stops while the
+    /// runtime it uses is still there.
+    shm: Option<ShmThread>,
     server: Server,
     runtime: tokio::runtime::Runtime,
+}
+
+/// The shared-memory thread, stopped and joined on drop: its iceoryx2 services are named after
+/// the listen port, so they must be gone before the port is given back (a later learner in the
+/// same process that is given that port makes them again; while they lived, it could not).
+struct ShmThread {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Drop for ShmThread {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Release);
+        if let Some(thread) = self.thread.take()
+            && thread.join().is_err()
+        {
+            tracing::error!("the shared-memory thread panicked");
+        }
+    }
 }
 
 impl std::fmt::Debug for Service {
@@ -307,7 +329,7 @@ impl Service {
         let (shm_tx, shm_rx) = std::sync::mpsc::channel();
         let (inbox, queues) = inbox::inbox(st.shape, QUEUED_ROLLOUTS, first, weights, cfg.service.shm.then_some(shm_tx), std::sync::Arc::clone(&replay));
         let owner = Owner::new(st, queues, runtime.handle().clone(), shutdown.clone());
-        spawn_shm(cfg, &inbox, runtime.handle().clone(), bound, shm_rx)?;
+        let shm = spawn_shm(cfg, &inbox, runtime.handle().clone(), bound, shm_rx)?;
         let server = Server::spawn(&runtime, cfg, &inbox, listener, bound)?;
         if let Some(addr) = cfg.service.metrics {
             let exporter = crate::metrics::Exporter::serve(addr, runtime.handle())?;
@@ -315,7 +337,7 @@ impl Service {
             let feed = inbox.clone();
             runtime.spawn(async move { feed.feed_metrics(exporter).await });
         }
-        Ok((Service { inbox, bound, broadcast, server, runtime }, owner))
+        Ok((Service { inbox, bound, broadcast, shm, server, runtime }, owner))
     }
 
     /// Publishes the first policy (version 0) and opens registration with `assignment`.
@@ -352,29 +374,35 @@ impl Service {
     }
 
     /// Stops serving: the owner goes first (what still waits for it is answered "finished"),
-    /// then, after a moment for actors to read the final weights and acks, the server.
+    /// then, after a moment for actors to read the final weights and acks, the shared-memory
+    /// thread and the server.
     pub fn stop(self, owner: Owner) {
         drop(owner);
+        std::thread::sleep(Duration::from_millis(500));
+        drop(self.shm);
         self.server.stop(self.runtime);
     }
 }
 
 /// Starts the shared-memory transport on its own thread (iceoryx2 ports stay on the thread that
 /// made them), when shm is on; it reads the weights from the same `watch` as gRPC.
-fn spawn_shm(cfg: &Config, inbox: &Inbox, runtime: tokio::runtime::Handle, bound: SocketAddr, opens: std::sync::mpsc::Receiver<inbox::ShmOpen>) -> Result<(), TrainError> {
+fn spawn_shm(cfg: &Config, inbox: &Inbox, runtime: tokio::runtime::Handle, bound: SocketAddr, opens: std::sync::mpsc::Receiver<inbox::ShmOpen>) -> Result<Option<ShmThread>, TrainError> {
     if !cfg.service.shm {
-        return Ok(());
+        return Ok(None);
     }
     let inbox = inbox.clone();
     let (max_actors, buffer) = (cfg.service.shm_max_actors, cfg.service.shm_buffer);
     let port = bound.port();
     let (ready_tx, ready_rx) = std::sync::mpsc::channel();
-    std::thread::Builder::new()
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let stopped = std::sync::Arc::clone(&stop);
+    let thread = std::thread::Builder::new()
         .name("shm".into())
-        .spawn(move || shm::serve(&inbox, &runtime, port, max_actors, buffer, &opens, ready_tx))
+        .spawn(move || shm::serve(&inbox, &runtime, port, (max_actors, buffer), &opens, ready_tx, &stopped))
         .map_err(|e| TrainError::Listen(bound.to_string(), e.to_string()))?;
+    let shm = ShmThread { stop, thread: Some(thread) };
     match ready_rx.recv() {
-        Ok(Ok(())) => Ok(()),
+        Ok(Ok(())) => Ok(Some(shm)),
         Ok(Err(e)) => Err(TrainError::Listen(format!("shared memory awet/{port}/*"), e)),
         Err(_) => Err(TrainError::Listen(bound.to_string(), "the shared-memory thread stopped".into())),
     }

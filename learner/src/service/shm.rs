@@ -4,6 +4,7 @@
 //! (backpressure), this thread stops reading, the queue fills, and the actors' publishers block.
 
 use std::collections::VecDeque;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, Sender};
 use std::sync::Arc;
 use std::time::Duration;
@@ -19,17 +20,19 @@ use super::inbox::{Answer, Inbox, Offered, Parcel, ShmOpen};
 use super::ingest::IngestError;
 use super::replay::Origin;
 
-/// Serves until the process ends. `ready` hears whether the services could be made; `opens`
-/// brings the registrations of shared-memory actors, each answered once that actor's own
-/// rollout service is made.
+/// Serves until `stop` is set (the service's stop, or its drop); its iceoryx2 services go with
+/// it, so a later learner on the same port can make them again. `ready` hears whether the
+/// services could be made; `opens` brings the registrations of shared-memory actors, each
+/// answered once that actor's own rollout service is made. `sizes`: the most actors, and each
+/// actor's rollout buffer.
 pub fn serve(
     inbox: &Inbox,
     runtime: &tokio::runtime::Handle,
     port: u16,
-    max_actors: usize,
-    buffer: usize,
+    (max_actors, buffer): (usize, usize),
     opens: &Receiver<ShmOpen>,
     ready: Sender<Result<(), String>>,
+    stop: &AtomicBool,
 ) {
     let mut weights = inbox.weights();
     let ports = (|| {
@@ -65,7 +68,7 @@ pub fn serve(
     // Each shared-memory actor's own rollout service, read in turn.
     let mut actors: Vec<(u32, shm::RolloutSubscriber)> = Vec::new();
     let mut turn = 0;
-    loop {
+    while !stop.load(Ordering::Acquire) {
         let mut busy = false;
         while let Ok((actor, answer)) = opens.try_recv() {
             busy = true;
@@ -81,7 +84,7 @@ pub fn serve(
         }
         // Only the newest weights matter. After the final ones the thread keeps reading
         // (rollouts still queued are counted as late, and no actor stays blocked) until
-        // the process ends.
+        // the service stops.
         if weights.has_changed().unwrap_or(false) {
             let w = Arc::clone(&weights.borrow_and_update());
             busy = true;
