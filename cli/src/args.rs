@@ -187,7 +187,7 @@ pub struct RecordArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// Base seed of the attempted episodes.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = awet_common::demos::DEFAULT_RECORD_SEED)]
     pub seed: u64,
     /// Standard deviation of Gaussian noise added to the expert's executed actions (normalized
     /// scale, ≥ 0); --labels says which action is stored. 0 records the expert unperturbed.

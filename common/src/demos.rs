@@ -269,6 +269,11 @@ pub enum Labels {
     Clean,
 }
 
+/// The base seed of recorded demonstrations unless one is asked for (`awet demos record --seed`),
+/// and always that of a file a learner records because it is missing: not the run's seed, so
+/// every seed of a plan learns from the same demonstrations, whichever run made the file.
+pub const DEFAULT_RECORD_SEED: u64 = 0;
+
 /// Records `episodes` successful demonstrations of [`TRAIN_EPISODE_STEPS`] steps with `expert`,
 /// trying episode seeds from `seed`'s demo stream in order and keeping only the episodes that
 /// meet the §7 success rule. `progress(kept, attempts)` is called after every attempt.

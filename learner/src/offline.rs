@@ -24,9 +24,9 @@ use crate::error::TrainError;
 pub fn load_or_record_demos(cfg: &Config) -> Result<DemoSet, TrainError> {
     let path = &cfg.demos.path;
     if !path.exists() {
-        info!("{} is missing: recording {} demos with the scripted expert", path.display(), cfg.demos.count);
+        info!("{} is missing: recording {} demos with the scripted expert (seed {})", path.display(), cfg.demos.count, demos::DEFAULT_RECORD_SEED);
         let mut env = AnyEnv::new(cfg.task)?;
-        let set = demos::record(&mut env, expert_for(cfg.task).as_mut(), cfg.demos.count, cfg.seed, 0.0, demos::Labels::Executed, |_, _| {})?;
+        let set = demos::record(&mut env, expert_for(cfg.task).as_mut(), cfg.demos.count, demos::DEFAULT_RECORD_SEED, 0.0, demos::Labels::Executed, |_, _| {})?;
         set.save(path)?;
     }
     let set = DemoSet::load(path, Some(cfg.task))?;
@@ -163,4 +163,25 @@ pub fn early_termination(cfg: &Config, expert: Option<&ExpertBuffer>, s_th: Opti
         band: cfg.dtw_band(),
         prefixes: expert.episodes.iter().map(|ep| ep[..cfg.online.episode_steps / 2 * obs_dim].to_vec()).collect(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A missing file is recorded with the same seed whatever the run's: two seeds of a plan
+    /// that each find it missing learn from identical demonstrations.
+    #[test]
+    fn missing_demos_do_not_depend_on_the_runs_seed() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let config = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/configs/pendulum.toml");
+        let recorded = |seed: u64| {
+            let path = dir.path().join(format!("seed{seed}.npz"));
+            let o = [format!("seed={seed}"), "demos.count=3".to_owned(), format!("demos.path={:?}", path.display().to_string())];
+            load_or_record_demos(&Config::load(&config, &o).unwrap_or_else(|e| panic!("{e}"))).unwrap_or_else(|e| panic!("{e}"))
+        };
+        let (a, b) = (recorded(3), recorded(5));
+        assert_eq!(a.episodes(), 3);
+        assert_eq!(a, b);
+    }
 }
