@@ -97,6 +97,21 @@ impl Mlp {
             .collect();
     }
 
+    /// Sets the last layer's weights into outputs `from..` to zero: those outputs are their
+    /// biases alone, whatever the input (a state-independent log σ,
+    /// `rlfd.awac_policy = "gaussian_std_parameter"`).
+    pub fn zero_last_weights_from(&mut self, from: usize) {
+        let Some(last) = self.layers.last_mut() else { return };
+        let dims = last.weight.val().dims();
+        let mut w = last.weight.val().inner().into_data().try_to_vec::<f32>().unwrap_or_default();
+        for (i, x) in w.iter_mut().enumerate() {
+            if i % dims[1] >= from {
+                *x = 0.0;
+            }
+        }
+        last.weight = set(last.weight.clone(), TensorData::new(w, dims));
+    }
+
     /// A copy on `device` with no autodiff (for targets).
     pub fn plain_copy(&self, device: &Device) -> Self {
         self.valid().to_device(device)

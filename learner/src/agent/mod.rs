@@ -115,7 +115,7 @@ pub struct Agent {
 /// `rlfd.awac_policy` asks for it; deterministic for DDPG and TD3.
 pub fn policy_head(cfg: &Config) -> Head {
     match (cfg.algo, cfg.rlfd.method, cfg.rlfd.awac_policy) {
-        (Algo::Sac, Rlfd::Awac, AwacPolicy::Gaussian) => Head::Gaussian,
+        (Algo::Sac, Rlfd::Awac, AwacPolicy::Gaussian | AwacPolicy::GaussianStdParameter) => Head::Gaussian,
         (Algo::Sac, _, _) => Head::TanhGaussian,
         _ => Head::Deterministic,
     }
@@ -154,6 +154,10 @@ impl Agent {
                 Critic::new(obs_dim, act_dim, h, &device),
             )
         };
+        let mut actor = actor;
+        if cfg.rlfd.awac_policy == AwacPolicy::GaussianStdParameter {
+            actor.mlp.zero_last_weights_from(act_dim);
+        }
         Agent {
             actor_target: Actor { mlp: actor.mlp.plain_copy(&plain) },
             critic1_target: Critic { mlp: critic1.mlp.plain_copy(&plain) },

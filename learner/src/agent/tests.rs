@@ -229,6 +229,35 @@ fn rlfd_losses() {
     assert!(g.actor_loss.is_some_and(f64::is_finite) && g.actor_loss != m.actor_loss && g.critic_loss != m.critic_loss, "{g:?} vs {m:?}");
 }
 
+/// `rlfd.awac_policy = "gaussian_std_parameter"`: log σ is one learned value per action
+/// dimension, whatever the state (the last layer's weights into ℓ are zero from the start and
+/// after every update, its bias into ℓ moves), and the mean is still a function of the state.
+#[test]
+fn awac_std_parameter_is_state_independent() {
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let (b_a, b_e) = (batch(&mut rng, 60), batch(&mut rng, 40));
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/configs/reacher.toml");
+    let o = ["algo=\"sac\"", "awet.enabled=false", "rlfd.method=\"awac\"", "rlfd.awac_policy=\"gaussian_std_parameter\"", "network.hidden=[16, 16]"].map(str::to_owned);
+    let mut a = Agent::new(&Config::load(&path, &o).unwrap_or_else(|e| panic!("{e}")), 10, 2);
+    let into_l = |p: &MlpPolicy| {
+        let last = p.layers.last().expect("layers").clone();
+        let w: Vec<f32> = (0..last.input).flat_map(|i| last.weight[i * last.output + 2..(i + 1) * last.output].to_vec()).collect();
+        let m_rows_nonzero = (0..last.input).any(|i| last.weight[i * last.output..i * last.output + 2].iter().any(|&x| x != 0.0));
+        (w, last.bias[2..].to_vec(), m_rows_nonzero)
+    };
+    let (w0, l0, m0) = into_l(&a.policy());
+    assert!(w0.iter().all(|&x| x == 0.0) && m0, "ℓ's weights zero, the mean's not");
+    for _ in 0..5 {
+        let m = a.update(&b_a, &b_e);
+        assert!(m.actor_loss.is_some_and(f64::is_finite), "{m:?}");
+    }
+    let p = a.policy();
+    assert_eq!(p.head, awet_common::mlp::Head::Gaussian);
+    let (w, l, m) = into_l(&p);
+    assert!(w.iter().all(|&x| x == 0.0) && m, "still zero after the updates");
+    assert_ne!(l, l0, "the state-independent log σ is learned");
+}
+
 /// DDPGfD with prioritised replay: the agent draws by priority, weights the critic's rows,
 /// moves the priorities by the TD errors, and a checkpoint of it continues the same draws.
 #[test]

@@ -5,7 +5,7 @@ use burn::optim::GradientsParams;
 
 use crate::awet;
 use crate::buffer::Batch;
-use crate::config::{Algo, Preset, Rlfd};
+use crate::config::{Algo, AwacPolicy, Preset, Rlfd};
 use crate::nets::matrix;
 
 use super::losses::{awet_actor_loss, critic_pass, critic_step, scalar, CriticLosses, ExpertActions};
@@ -218,6 +218,10 @@ impl Agent {
             self.thaw(live);
             let g = GradientsParams::from_module(&mut grads, &self.actor);
             self.actor = self.actor_opt.step(lr, self.actor.take(), g);
+            if self.cfg.rlfd.awac_policy == AwacPolicy::GaussianStdParameter {
+                // ℓ stays the bias alone: the step's change to the weights into it is undone.
+                self.actor.mlp.zero_last_weights_from(self.act_dim);
+            }
             if let Some(lp) = log_prob.filter(|_| self.cfg.rlfd.method != Rlfd::Awac) {
                 let g = awet::temperature_gradient(scalar(lp), -(self.act_dim as f64));
                 self.log_alpha -= self.alpha_opt.step(lr, g);

@@ -454,9 +454,13 @@ pub enum AwacPolicy {
     /// The Gaussian of AWAC's reference implementations (rlkit's `GaussianPolicy`, d3rlpy's
     /// non-squashed normal policy): mean `tanh(m)`, log σ = −6 + 6 · sigmoid(ℓ); the likelihood
     /// of the stored action itself; exploration `clip(mean + σ ε, −1, 1)`. σ depends on the
-    /// state here (rlkit's `std_architecture = "shared"`; its AWAC examples and d3rlpy learn one
-    /// σ per action dimension).
+    /// state here (rlkit's `std_architecture = "shared"`).
     Gaussian,
+    /// [`AwacPolicy::Gaussian`] with one σ per action dimension, whatever the state, as the
+    /// references learn it (CORL's `_log_std` parameter, d3rlpy's `use_std_parameter = True`,
+    /// rlkit's AWAC examples' `std_architecture = "values"`): ℓ is the last layer's bias alone,
+    /// the weights into ℓ held at zero, so actors and exported policies read the same network.
+    GaussianStdParameter,
 }
 
 impl AwacPolicy {
@@ -654,7 +658,8 @@ impl Config {
         check((1..=on.episode_steps).contains(&r.n_step), "rlfd.n_step", "between 1 and online.episode_steps", r.n_step)?;
         check(r.n_step_weight >= 0.0 && r.n_step_weight.is_finite(), "rlfd.n_step_weight", ">= 0", r.n_step_weight)?;
         if r.awac_policy != AwacPolicy::TanhGaussian && (r.method != Rlfd::Awac || self.algo != Algo::Sac) {
-            return Err("rlfd.awac_policy = \"gaussian\" is AWAC's policy form: it needs rlfd.method = \"awac\" and algo = \"sac\"".into());
+            let name = toml::Value::try_from(r.awac_policy).map(|v| v.to_string()).unwrap_or_default();
+            return Err(format!("rlfd.awac_policy = {name} is AWAC's policy form: it needs rlfd.method = \"awac\" and algo = \"sac\""));
         }
         if r.prioritized && (r.method != Rlfd::Ddpgfd || self.algo != Algo::Ddpg) {
             return Err("rlfd.prioritized = true is DDPGfD's prioritised replay: it needs rlfd.method = \"ddpgfd\" and algo = \"ddpg\"".into());

@@ -86,6 +86,10 @@ fn overrides_and_validation() {
     assert!(e.contains("it needs rlfd.method = \"awac\" and algo = \"sac\""), "{e}");
     let e = load_with(&["rlfd.awac_policy=\"gaussian\""]).err().unwrap_or_default();
     assert!(e.contains("rlfd.awac_policy"), "{e}");
+    let c = load_with(&[&awac[..], &["rlfd.awac_policy=\"gaussian_std_parameter\""]].concat()).expect("valid");
+    assert_eq!(c.rlfd.awac_policy, AwacPolicy::GaussianStdParameter);
+    let e = load_with(&["awet.enabled=false", "rlfd.method=\"ddpgfd\"", "algo=\"sac\"", "rlfd.awac_policy=\"gaussian_std_parameter\""]).err().unwrap_or_default();
+    assert!(e.contains("rlfd.awac_policy = \"gaussian_std_parameter\" is AWAC's policy form"), "{e}");
     let c = load_with(&[&ddpgfd[..], &["rlfd.prioritized=true", "rlfd.per.alpha=0.6"]].concat()).expect("valid");
     assert!(c.rlfd.prioritized && c.rlfd.per.alpha == 0.6 && c.rlfd.per.beta == 1.0);
     let e = load_with(&[&awac[..], &["rlfd.prioritized=true"]].concat()).err().unwrap_or_default();
