@@ -145,7 +145,7 @@ impl Agent {
         // a lock, so agents built at once on several threads (tests, in-process services) still
         // start from their own seed's weights.
         static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
-        let (actor, critic1, critic2) = {
+        let (mut actor, critic1, critic2) = {
             let _init = INIT.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
             plain.seed(cfg.seed);
             (
@@ -154,7 +154,6 @@ impl Agent {
                 Critic::new(obs_dim, act_dim, h, &device),
             )
         };
-        let mut actor = actor;
         if cfg.rlfd.awac_policy == AwacPolicy::GaussianStdParameter {
             actor.mlp.zero_last_weights_from(act_dim);
         }
