@@ -322,6 +322,11 @@ pub struct ReportArgs {
     /// Where the learning-curve SVGs go (one per task).
     #[arg(long, default_value = "docs/plots")]
     pub plots: PathBuf,
+    /// The plan whose settings fill Table I's cells with their tuning overrides (DDPGfD's and
+    /// AWAC's in their reference form); where the default file is missing, only settings
+    /// without other overrides do.
+    #[arg(long, default_value = crate::report::TABLE_PLAN)]
+    pub table_plan: PathBuf,
     /// Print the Markdown instead of writing the page and the plots.
     #[arg(long)]
     pub print: bool,

@@ -126,6 +126,19 @@ fn load_plan(path: &Path) -> Result<Plan, Failure> {
     Ok(plan)
 }
 
+/// A plan's runs as `awet report` matches ledger records against them: each run's config path
+/// and its overrides (the seed's included), sorted.
+pub fn plan_runs(path: &Path) -> Result<Vec<(String, Vec<String>)>, Failure> {
+    Ok(expand(&load_plan(path)?).into_iter().map(|r| (r.config.display().to_string(), sorted(&r.overrides))).collect())
+}
+
+/// `overrides` in sorted order: the same set written in another order is the same run.
+pub fn sorted(overrides: &[String]) -> Vec<String> {
+    let mut o = overrides.to_vec();
+    o.sort();
+    o
+}
+
 fn learner_bin() -> PathBuf {
     let exe = std::env::current_exe().unwrap_or_default();
     exe.parent().map(|d| d.join("learner")).unwrap_or_else(|| PathBuf::from("learner"))

@@ -29,13 +29,16 @@ use anyhow::{anyhow, Context};
 use awet_common::plot::{self, Panel, Series};
 
 use crate::args::ReportArgs;
-use crate::experiment::{read_ledger, Record};
+use crate::experiment::{plan_runs, read_ledger, sorted, Record};
 use crate::{usage, Failure};
 
 mod tables;
 
 pub const BEGIN: &str = "<!-- awet report: begin (generated from the ledger by `awet report`; edits inside are overwritten) -->";
 pub const END: &str = "<!-- awet report: end -->";
+
+/// Table I's plan: its settings are the DDPGfD and AWAC cells, tuned overrides and all.
+pub const TABLE_PLAN: &str = "deploy/plans/rlfd-table.toml";
 
 const TASKS: [&str; 4] = ["pendulum", "reacher", "pusher", "fetch_reach"];
 
@@ -150,6 +153,9 @@ struct Group<'a> {
     runs: Vec<&'a Record>,
     /// Older runs left out because the setting's config changed after them.
     superseded: usize,
+    /// Its runs are runs of Table I's plan (`awet report --table-plan`): the setting fills its
+    /// agent's Table I cell whatever other overrides it has.
+    in_plan: bool,
 }
 
 impl Group<'_> {
@@ -180,8 +186,9 @@ fn without_seed(config: &toml::Value) -> String {
 
 /// The ledger's runs by setting, in ledger (finishing) order: a run whose config differs from
 /// its setting's earlier runs (a plan rerun after a default changed, under the same names)
-/// supersedes them, so one row never mixes two configs.
-fn groups(records: &[Record]) -> Vec<Group<'_>> {
+/// supersedes them, so one row never mixes two configs. A setting whose runs are runs of
+/// `table_plan` (the same config file and overrides, in any order) is marked `in_plan`.
+fn groups<'a>(records: &'a [Record], table_plan: &[(String, Vec<String>)]) -> Vec<Group<'a>> {
     let mut map: BTreeMap<(usize, String, u64, String), Group<'_>> = BTreeMap::new();
     for r in records {
         let setting = setting_of(&r.name).to_owned();
@@ -190,7 +197,7 @@ fn groups(records: &[Record]) -> Vec<Group<'_>> {
         // cap of attempts with fewer kept episodes, and still belongs to its setting.
         let budget = config.as_ref().and_then(|v| v.get("online")?.get("episodes")?.as_integer()).and_then(|n| u64::try_from(n).ok()).unwrap_or(r.episodes);
         let key = (task_order(&r.task), r.task.clone(), budget, setting.clone());
-        let g = map.entry(key).or_insert_with(|| Group { setting, task: r.task.clone(), episodes: budget, agent: None, config: None, runs: Vec::new(), superseded: 0 });
+        let g = map.entry(key).or_insert_with(|| Group { setting, task: r.task.clone(), episodes: budget, agent: None, config: None, runs: Vec::new(), superseded: 0, in_plan: false });
         let fingerprint = config.as_ref().map(without_seed);
         if fingerprint.is_some() && g.config.is_some() && fingerprint != g.config {
             g.superseded += g.runs.len();
@@ -213,6 +220,8 @@ fn groups(records: &[Record]) -> Vec<Group<'_>> {
             g.runs.remove(i);
             g.superseded += 1;
         }
+        let overrides = sorted(&r.overrides);
+        g.in_plan = table_plan.iter().any(|(config, o)| *config == r.config && *o == overrides);
         g.runs.push(r);
     }
     let mut out: Vec<Group<'_>> = map.into_values().collect();
@@ -329,8 +338,8 @@ fn distinct<'a>(values: impl Iterator<Item = &'a str>) -> String {
 }
 
 /// The report's Markdown; plots are written into `plots` and linked as `plots_link/TASK.svg`.
-fn render(ledger: &Path, records: &[Record], plots: Option<(&Path, &str)>) -> anyhow::Result<String> {
-    let gs = groups(records);
+fn render(ledger: &Path, records: &[Record], table_plan: &[(String, Vec<String>)], plots: Option<(&Path, &str)>) -> anyhow::Result<String> {
+    let gs = groups(records, table_plan);
     let mut md = String::new();
     let _ = writeln!(md, "## Ledger report\n");
     let _ = writeln!(
@@ -356,7 +365,8 @@ fn render(ledger: &Path, records: &[Record], plots: Option<(&Path, &str)>) -> an
             .iter()
             .map(|r| if r.episodes < g.episodes { format!("{} (stopped at {} kept)", r.seed, r.episodes) } else { r.seed.to_string() })
             .collect();
-        let paper = g.agent.as_ref().and_then(|a| a.paper(&g.task)).unwrap_or("–");
+        // A setting of Table I's plan is the paper's agent, its tuning overrides aside.
+        let paper = g.agent.as_ref().and_then(|a| if g.in_plan { Agent { ablations: Vec::new(), ..a.clone() }.paper(&g.task) } else { a.paper(&g.task) }).unwrap_or("–");
         // Each seed's best evaluation (the final stays the result): its success and episode.
         let bests: Vec<String> = g.runs.iter().filter_map(|r| best(&r.run_dir)).map(|(e, s)| format!("{s:.0}% at {e}")).collect();
         let bests = if bests.is_empty() { "–".to_owned() } else { bests.join(", ") };
@@ -518,7 +528,10 @@ pub fn run(a: ReportArgs) -> Result<(), Failure> {
     }
     let page_dir = a.results.parent().unwrap_or(Path::new(""));
     let rel = link(page_dir, &a.plots);
-    let md = render(&a.ledger, &records, (!a.print).then_some((a.plots.as_path(), rel.as_str())))?;
+    // Without the default plan, Table I's cells take settings with no other override only; a
+    // plan named on the command line must be there.
+    let table_plan = if a.table_plan.exists() || a.table_plan != Path::new(TABLE_PLAN) { plan_runs(&a.table_plan)? } else { Vec::new() };
+    let md = render(&a.ledger, &records, &table_plan, (!a.print).then_some((a.plots.as_path(), rel.as_str())))?;
     if a.print {
         print!("{md}");
         return Ok(());
@@ -596,11 +609,11 @@ mod tests {
         for r in &records {
             write(r, 0);
         }
-        let md = render(Path::new("ledger.jsonl"), &records, None).expect("render");
+        let md = render(Path::new("ledger.jsonl"), &records, &[], None).expect("render");
         assert!(md.contains("| reacher | r-awet | 10 | 0: 0, 1: 0 | 0.0% |"), "{md}");
         assert!(md.contains("On reacher, ET discarded no episode in any of its 2 runs with ET on"), "{md}");
         write(&records[1], 10);
-        let md = render(Path::new("ledger.jsonl"), &records, None).expect("render");
+        let md = render(Path::new("ledger.jsonl"), &records, &[], None).expect("render");
         assert!(md.contains("| reacher | r-awet | 10 | 0: 0, 1: 10 | 33.3% |"), "{md}");
         assert!(!md.contains("ET discarded no episode"), "{md}");
         // ET fired with one base and never with the other: said of that base only.
@@ -608,7 +621,7 @@ mod tests {
         let mut records = records;
         records.push(record(dir.path(), "r-awet-ddpg", 0, 0.5, &ddpg, 10, ""));
         write(&records[2], 0);
-        let md = render(Path::new("ledger.jsonl"), &records, None).expect("render");
+        let md = render(Path::new("ledger.jsonl"), &records, &[], None).expect("render");
         assert!(md.contains("On reacher with the DDPG base, ET discarded no episode in any of its 1 runs with ET on"), "{md}");
         assert!(!md.contains("with the TD3 base"), "{md}");
     }
@@ -626,7 +639,7 @@ mod tests {
             }
         }
         let plots = dir.path().join("plots");
-        let md = render(Path::new("ledger.jsonl"), &records, Some((&plots, "plots"))).expect("render");
+        let md = render(Path::new("ledger.jsonl"), &records, &[], Some((&plots, "plots"))).expect("render");
         assert!(md.contains("| reacher | r-awet | AWET-TD3 (reference) | 10 | 0, 1 | 80.0 ± 14.1% | -2.00 | 90% at 10, 70% at 10 | 100% (−1.9) |"), "{md}");
         assert!(md.contains("| reacher | r-td3 | TD3 | 10 | 0, 1 (stopped at 7 kept) | 40.0 ± 14.1% |"), "{md}");
         assert!(md.contains("| reacher | r-awet | 10 | 50 ± 0 s | 500 s |"), "{md}");
@@ -654,7 +667,7 @@ mod tests {
             record(dir.path(), "r", 0, 0.9, new, 10, ""),
             record(dir.path(), "r", 1, 1.0, new, 10, ""),
         ];
-        let md = render(Path::new("ledger.jsonl"), &records, None).expect("render");
+        let md = render(Path::new("ledger.jsonl"), &records, &[], None).expect("render");
         assert!(md.contains("| reacher | r | AWET-TD3 (paper) | 10 | 0, 1 | 95.0 ± 7.1% |"), "{md}");
         assert!(md.contains("the same setting and seed or by a later run whose config (seed aside) differs: reacher r (10 episodes): 3."), "{md}");
     }
@@ -680,7 +693,7 @@ mod tests {
         for r in &mut records {
             r.task = "pusher".into();
         }
-        let md = render(Path::new("ledger.jsonl"), &records, None).expect("render");
+        let md = render(Path::new("ledger.jsonl"), &records, &[], None).expect("render");
         assert!(
             md.contains("| Pusher | 50.0 ± 10.0% (3) · paper 50.7% | – · paper 64.3% | – · paper 68.1% | – · paper 69.6% | 20.0 ± 10.0% (3) · paper 85% |"),
             "{md}"
@@ -709,7 +722,7 @@ mod tests {
             swept.overrides.push("rlfd.awac_lambda=0.1".into());
             records.push(swept);
         }
-        let md = render(Path::new("ledger.jsonl"), &records, None).expect("render");
+        let md = render(Path::new("ledger.jsonl"), &records, &[], None).expect("render");
         let at = |n: &str| md.find(&format!("**Table I at {n} episodes**")).unwrap_or_else(|| panic!("no Table I at {n}: {md}"));
         assert!(at("1000") < at("2000"), "budgets in order");
         assert!(md.contains("| AWAC (on SAC) | – · paper 99.2% | 30.0 ± 10.0% (3) · paper 100% | – · paper 71.6% | – · paper 65.6% |"), "{md}");
@@ -719,6 +732,46 @@ mod tests {
         assert!(md.contains("TD3, Reacher: -45.5 points over 10 seeds, W+ = 0, p = 0.002"), "ten seeds can show it: {md}");
         let table_1000 = &md[at("1000")..at("2000")];
         assert!(!table_1000.contains("| TD3 |") && !table_1000.contains("| DDPG |"), "rows without a run at a budget are left out: {table_1000}");
+    }
+
+    /// Table I's plan picks the baseline's cell: its tuned setting (overrides in another order
+    /// than the ledger's) over a plain one with more seeds, with the paper's cell beside it in
+    /// the table of every setting; a sweep point off the plan stays out. A plan file named on
+    /// the command line that is not there is an error, not an empty plan.
+    #[test]
+    fn table_one_takes_the_plans_settings() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let awac = "algo = \"sac\"\npreset = \"paper\"\n[awet]\nenabled = false\n[rlfd]\nmethod = \"awac\"\n[online]\nepisodes = 1000\n";
+        let tuned = ["rlfd.awac_lambda=0.1", "rlfd.awac_weights=\"exp_clip\""];
+        let mut records = Vec::new();
+        for seed in 0..3u64 {
+            records.push(record(dir.path(), "r-awac-1000", seed, 0.2, awac, 1000, ""));
+        }
+        for seed in 0..2u64 {
+            let mut r = record(dir.path(), "r-awac-tuned-1000", seed, 0.8, awac, 1000, "");
+            r.overrides = [tuned[1], tuned[0]].iter().map(|o| o.to_string()).chain([format!("seed={seed}")]).collect();
+            records.push(r);
+            let mut off = record(dir.path(), "r-awac-l1-1000", seed, 0.99, awac, 1000, "");
+            off.overrides = vec!["rlfd.awac_lambda=1.0".into(), format!("seed={seed}")];
+            records.push(off);
+        }
+        let plan_file = dir.path().join("table.toml");
+        std::fs::write(
+            &plan_file,
+            format!("[[setting]]\nname = \"awac\"\nconfig = \"c.toml\"\nset = [{}]\nseeds = [0, 1, 2]\n", tuned.iter().map(|o| format!("{o:?}")).collect::<Vec<_>>().join(", ")),
+        )
+        .expect("plan");
+        let plan = plan_runs(&plan_file).expect("plan runs");
+        let md = render(Path::new("ledger.jsonl"), &records, &plan, None).expect("render");
+        assert!(md.contains("| AWAC (on SAC) | – · paper 99.2% | 80.0 ± 0.0% (2) · paper 100% |"), "{md}");
+        assert!(md.contains("| r-awac-tuned-1000 | AWAC (on SAC), rlfd.awac_weights=\"exp_clip\", rlfd.awac_lambda=0.1 | 1000 | 0, 1 | 80.0 ± 0.0% | -2.00 | 80% at 10, 80% at 10 | 100% (−2.2) |"), "{md}");
+        assert!(md.contains("| r-awac-l1-1000 | AWAC (on SAC), rlfd.awac_lambda=1.0 | 1000 | 0, 1 | 99.0 ± 0.0% | -2.00 | 99% at 10, 99% at 10 | – |"), "{md}");
+        let without = render(Path::new("ledger.jsonl"), &records, &[], None).expect("render");
+        assert!(without.contains("| AWAC (on SAC) | – · paper 99.2% | 20.0 ± 0.0% (3) · paper 100% |"), "{without}");
+        let args = ReportArgs { ledger: dir.path().join("l.jsonl"), results: dir.path().join("R.md"), plots: dir.path().join("p"), print: true, table_plan: dir.path().join("missing.toml") };
+        std::fs::write(&args.ledger, serde_json::to_string(&records[0]).expect("json") + "\n").expect("ledger");
+        let err = run(args).expect_err("a missing plan named on the command line");
+        assert!(matches!(&err, Failure::Usage(e) if format!("{e:#}").contains("missing.toml")), "{err:?}");
     }
 
     #[test]

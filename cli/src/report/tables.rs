@@ -7,7 +7,8 @@
 //! A cell is the setting of its task, base and ablation switches at the table's budget (the
 //! plan's 1000 episodes for Tables II–IV; for Table V, per task, the budget its other bases ran
 //! at). Where two settings fit one cell (Table III's "none" is Table IV's "no A_A"), the one
-//! with more seeds is shown. Pendulum's `awet.q_norm` is its config's default, not an
+//! with more seeds is shown; for the baselines, the setting of Table I's plan
+//! (`deploy/plans/rlfd-table.toml`) comes first, its tuning overrides and all. Pendulum's `awet.q_norm` is its config's default, not an
 //! ablation: it does not keep a setting out of a cell.
 
 use std::fmt::Write as _;
@@ -136,17 +137,23 @@ fn tables() -> Vec<Table> {
     ]
 }
 
+/// Whether `g` is `c`'s agent: the same switches, or, for a baseline without AWET, a setting of
+/// Table I's plan (whose overrides tune the baseline, not ablate it).
 fn fits(g: &Group<'_>, c: &Cell) -> bool {
     g.task == c.task
         && !g.runs.is_empty()
         && g.agent.as_ref().is_some_and(|a| {
-            a.awet == c.awet && a.algo == c.algo && (c.awet || a.rlfd == c.rlfd) && a.ablations.iter().map(String::as_str).eq(c.ablations.iter().copied())
+            a.awet == c.awet
+                && a.algo == c.algo
+                && (c.awet || a.rlfd == c.rlfd)
+                && (a.ablations.iter().map(String::as_str).eq(c.ablations.iter().copied()) || (!c.awet && g.in_plan))
         })
 }
 
-/// The setting of a cell at `budget`: the one with the most seeds where several fit.
+/// The setting of a cell at `budget`: Table I's plan's where it has one, else the one with the
+/// most seeds where several fit.
 fn find<'g, 'a>(gs: &'g [Group<'a>], c: &Cell, budget: u64) -> Option<&'g Group<'a>> {
-    gs.iter().filter(|g| g.episodes == budget && fits(g, c)).max_by_key(|g| g.runs.len())
+    gs.iter().filter(|g| g.episodes == budget && fits(g, c)).max_by_key(|g| (g.in_plan, g.runs.len()))
 }
 
 /// Table V's budget for `task`: the largest its other bases (DDPG, SAC) ran at.
@@ -177,7 +184,8 @@ fn render_table_one(md: &mut String, gs: &[Group<'_>]) {
         md,
         "One table per budget our runs of Table I's agents used; each cell: our success, mean ± sample std over seeds (seed count \
          in brackets), then the paper's at 2000 episodes (10 runs). Rows without a run at a budget are left out; the paper's PPO \
-         and DAPG rows are not built here. Under each table: every cell's paired Wilcoxon test against AWET-TD3 of its task \
+         and DAPG rows are not built here. DDPGfD's and AWAC's cells are the settings of Table I's plan (`awet report --table-plan`, \
+         by default deploy/plans/rlfd-table.toml) where it has them, their overrides named in the table of every setting above. Under each table: every cell's paired Wilcoxon test against AWET-TD3 of its task \
          at that budget (exact two-sided p over the seeds both ran; with n seeds p cannot go below 2/2ⁿ: 0.25 for 3, 0.002 for 10).\n"
     );
     if budgets.is_empty() {
