@@ -16,15 +16,23 @@
 //!
 //! A run is identified by the SHA-256 of its resolved config (`learner --print-config`): the
 //! same setting from another plan is the same run. Its run directory is `RUNS/<hash>`.
+//!
+//! SIGINT or SIGTERM stops the plan: each learner in flight is sent SIGTERM (it writes a
+//! checkpoint and exits), no further run starts, and running the plan again resumes them. The
+//! learners run in process groups of their own, so a terminal's Ctrl-C reaches them once,
+//! through `awet`, and the kernel sends each SIGUSR1 (the same clean stop, never escalated to an
+//! immediate exit) should `awet` die without stopping it.
 
 use std::collections::{BTreeMap, HashSet, VecDeque};
 use std::io::Write;
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::{Child, Command, Stdio};
 use std::sync::Mutex;
 use std::time::SystemTime;
 
 use anyhow::{anyhow, Context};
+use awet_common::shutdown::Shutdown;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
@@ -208,7 +216,7 @@ fn machine() -> String {
 }
 
 /// Runs one learner into `run_dir`; its log goes to `run_dir/learner.log`.
-fn execute(run: &Run, hash: &str, run_dir: &Path, update_threads: usize, progress: &Progress) -> anyhow::Result<Record> {
+fn execute(run: &Run, hash: &str, run_dir: &Path, update_threads: usize, progress: &Progress, shutdown: &Shutdown) -> anyhow::Result<Record> {
     // Not in the ledger, so what its directory holds is an unfinished try of this same run (the
     // plan was stopped): the learner resumes it from its newest checkpoint (or starts it over
     // where it has none). A try that finished but missed its ledger line is read as it is.
@@ -233,11 +241,17 @@ fn execute(run: &Run, hash: &str, run_dir: &Path, update_threads: usize, progres
         if resume {
             cmd.arg("--resume");
         }
+        orphan_stops(cmd.process_group(0));
         let mut child = cmd.stdout(Stdio::null()).stderr(log).spawn().context("starting the learner")?;
         let mut watch = progress.watch(&run.name, run_dir);
+        let mut stopping = false;
         let exit = loop {
             if let Some(exit) = child.try_wait().context("waiting for the learner")? {
                 break exit;
+            }
+            if shutdown.is_triggered() && !stopping {
+                terminate(&child);
+                stopping = true;
             }
             watch.poll(progress);
             std::thread::sleep(std::time::Duration::from_secs(1));
@@ -285,6 +299,36 @@ fn execute(run: &Run, hash: &str, run_dir: &Path, update_threads: usize, progres
     })
 }
 
+/// Has the kernel send the learner SIGUSR1 should the thread that starts it (and so `awet`) die
+/// first, by SIGKILL or a crash: it then stops as on a requested stop. (The kernel sends it once
+/// per thread of `awet` that the learner is handed on to as it dies, so not SIGTERM: a second
+/// SIGTERM would end the learner without its checkpoint.)
+fn orphan_stops(cmd: &mut Command) {
+    let parent = std::process::id();
+    // SAFETY: between fork and exec the closure calls only async-signal-safe functions (prctl,
+    // getppid, raise) and allocates nothing.
+    unsafe {
+        cmd.pre_exec(move || {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGUSR1) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            // `awet` died before the prctl: no signal will come.
+            if libc::getppid() as u32 != parent {
+                libc::raise(libc::SIGUSR1);
+            }
+            Ok(())
+        });
+    }
+}
+
+/// Sends the learner SIGTERM: it writes a checkpoint and `report.json` (`"interrupted"`) and exits.
+fn terminate(child: &Child) {
+    // SAFETY: kill(2) on our own child's pid, which it keeps until we reap it.
+    unsafe {
+        libc::kill(child.id() as libc::pid_t, libc::SIGTERM);
+    }
+}
+
 /// Appends one line and syncs it, so a finished run survives a crash right after. The line goes
 /// out in one `write` on an append-mode file, so plans run at once never interleave their lines.
 fn append(ledger: &Path, rec: &Record) -> anyhow::Result<()> {
@@ -324,6 +368,10 @@ pub fn run(a: ExperimentArgs) -> Result<(), Failure> {
         return Ok(());
     }
     let total = todo.len();
+    let shutdown = Shutdown::on_signals(|signal| eprintln!("awet experiment: {signal}: stopping the runs in flight (each writes a checkpoint); run the plan again to resume them"))
+        .context("installing the signal handlers")?;
+    let shutdown = &shutdown;
+    let stopped = Mutex::new(Vec::new());
     // The cores shared out among the runs at once: a second update thread only where a run
     // has a core of its own to spare.
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
@@ -337,6 +385,9 @@ pub fn run(a: ExperimentArgs) -> Result<(), Failure> {
         for _ in 0..a.jobs.min(total.max(1)) {
             scope.spawn(|| {
                 loop {
+                    if shutdown.is_triggered() {
+                        return;
+                    }
                     let Some((run, hash)) = queue.lock().unwrap_or_else(|p| p.into_inner()).pop_front() else { return };
                     let run_dir = a.runs_dir.join(&hash);
                     // Another plan run at the same time (one sharing this run) may have
@@ -348,7 +399,7 @@ pub fn run(a: ExperimentArgs) -> Result<(), Failure> {
                         continue;
                     }
                     progress.say(&format!("start {hash} {}", run.name));
-                    let result = execute(&run, &hash, &run_dir, update_threads, progress).and_then(|rec| append(&a.ledger, &rec).map(|()| rec));
+                    let result = execute(&run, &hash, &run_dir, update_threads, progress, shutdown).and_then(|rec| append(&a.ledger, &rec).map(|()| rec));
                     let mut n = finished_count.lock().unwrap_or_else(|p| p.into_inner());
                     *n += 1;
                     match result {
@@ -360,6 +411,10 @@ pub fn run(a: ExperimentArgs) -> Result<(), Failure> {
                             rec.episodes,
                             rec.wall_seconds
                         )),
+                        Err(e) if shutdown.is_triggered() => {
+                            progress.say(&format!("[{n}/{total}] stopped {hash} {}: {e:#}", run.name));
+                            stopped.lock().unwrap_or_else(|p| p.into_inner()).push(run.name.clone());
+                        }
                         Err(e) => {
                             progress.say(&format!("[{n}/{total}] FAILED {hash} {}: {e:#}", run.name));
                             failures.lock().unwrap_or_else(|p| p.into_inner()).push(run.name.clone());
@@ -370,6 +425,18 @@ pub fn run(a: ExperimentArgs) -> Result<(), Failure> {
         }
     });
     let failures = failures.into_inner().unwrap_or_default();
+    if shutdown.is_triggered() {
+        let stopped = stopped.into_inner().unwrap_or_default();
+        let ended = *finished_count.lock().unwrap_or_else(|p| p.into_inner());
+        let mut what = format!("stopped on request with {} of {total} runs finished", ended - stopped.len() - failures.len());
+        if !stopped.is_empty() {
+            what.push_str(&format!("; these resume from their checkpoints when the plan runs again: {}", stopped.join(", ")));
+        }
+        if !failures.is_empty() {
+            what.push_str(&format!("; {} failed: {}", failures.len(), failures.join(", ")));
+        }
+        return Err(anyhow!(what).into());
+    }
     if failures.is_empty() {
         Ok(())
     } else {

@@ -48,13 +48,16 @@ impl Shutdown {
 
     /// A stop request triggered by the process's first SIGINT or SIGTERM; `on_signal` hears
     /// the signal's name. A second signal ends the process at once (exit code 130), for a user
-    /// who does not want to wait for the clean stop.
+    /// who does not want to wait for the clean stop. SIGUSR1 requests the same stop and never
+    /// ends the process at once, however often it comes: it is the signal `awet experiment` has
+    /// the kernel send its learners when it dies (once per thread of it that ends).
     pub fn on_signals(on_signal: impl Fn(&str) + Send + 'static) -> std::io::Result<Shutdown> {
         use tokio::signal::unix::{signal, SignalKind};
         let shutdown = Shutdown::new();
         let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
         // The handlers are installed here, before this returns, so no early signal is missed.
-        let (mut int, mut term) = runtime.block_on(async { Ok::<_, std::io::Error>((signal(SignalKind::interrupt())?, signal(SignalKind::terminate())?)) })?;
+        let (mut int, mut term, mut usr1) =
+            runtime.block_on(async { Ok::<_, std::io::Error>((signal(SignalKind::interrupt())?, signal(SignalKind::terminate())?, signal(SignalKind::user_defined1())?)) })?;
         let stop = shutdown.clone();
         std::thread::Builder::new().name("signals".into()).spawn(move || {
             runtime.block_on(async move {
@@ -63,6 +66,13 @@ impl Shutdown {
                     let name = tokio::select! {
                         _ = int.recv() => "SIGINT",
                         _ = term.recv() => "SIGTERM",
+                        _ = usr1.recv() => {
+                            if !stop.is_triggered() {
+                                on_signal("SIGUSR1 (the parent process is gone)");
+                            }
+                            stop.trigger();
+                            continue;
+                        }
                     };
                     seen += 1;
                     if seen > 1 {

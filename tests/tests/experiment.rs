@@ -75,30 +75,31 @@ fn a_plan_runs_once_and_resumes_from_its_ledger() {
     assert!(err.contains("plan.toml") && err.contains("sead"), "{err}");
 }
 
-/// A plan killed whole (SIGKILL to its process group: `awet` and both learners) while its two
-/// runs are past their third checkpoint, then run again: every run resumes from its checkpoint
-/// and completes, and the ledger has each once.
+/// A plan file in `dir`: Reacher setting `name`, seeds 0 and 1, `episodes` kept episodes with
+/// 5-episode evaluations every `eval_every` and a checkpoint every `checkpoint_every`, on
+/// demonstrations recorded into `dir` first (so the two runs do not both record them). Returns
+/// the ledger and runs folder in `dir` and `awet experiment`'s arguments for them, two jobs.
+fn reacher_plan(dir: &std::path::Path, name: &str, episodes: u64, eval_every: u64, checkpoint_every: u64) -> (std::path::PathBuf, std::path::PathBuf, Vec<std::ffi::OsString>) {
+    let (plan, config, demos) = (dir.join("plan.toml"), repo_root().join("deploy/configs/reacher.toml"), dir.join("reacher.npz"));
+    let recorded = Command::new(bin("awet")).current_dir(repo_root()).args(["demos", "record", "--task", "reacher", "--out"]).arg(&demos).output().expect("awet demos");
+    assert!(recorded.status.success(), "{}", String::from_utf8_lossy(&recorded.stderr));
+    let set = format!("\"online.episodes={episodes}\", \"eval.every={eval_every}\", \"eval.episodes=5\", \"checkpoint.every={checkpoint_every}\", 'demos.path=\"{}\"'", demos.display());
+    std::fs::write(&plan, format!("[[setting]]\nname = \"{name}\"\nconfig = \"{}\"\nset = [{set}]\nseeds = [0, 1]\n", config.display())).expect("plan");
+    let (ledger, runs) = (dir.join("ledger.jsonl"), dir.join("runs"));
+    let args = ["--plan".into(), plan.into(), "--ledger".into(), ledger.clone().into(), "--runs-dir".into(), runs.clone().into(), "--jobs".into(), "2".into()].into();
+    (ledger, runs, args)
+}
+
+/// A plan killed whole (SIGKILL to both learners, then to `awet`) while its two runs are past
+/// their third checkpoint, then run again: every run resumes from its checkpoint and completes,
+/// and the ledger has each once.
 #[test]
 fn a_plan_killed_whole_resumes_every_run_from_its_checkpoint() {
     use std::os::unix::process::CommandExt;
     let dir = tempfile::tempdir().expect("tempdir");
-    let plan = dir.path().join("plan.toml");
-    let (config, demos) = (repo_root().join("deploy/configs/reacher.toml"), dir.path().join("reacher.npz"));
-    // The demonstrations first, so the two runs do not both record them.
-    let recorded = Command::new(bin("awet")).current_dir(repo_root()).args(["demos", "record", "--task", "reacher", "--out"]).arg(&demos).output().expect("awet demos");
-    assert!(recorded.status.success(), "{}", String::from_utf8_lossy(&recorded.stderr));
-    std::fs::write(
-        &plan,
-        format!(
-            "[[setting]]\nname = \"killed\"\nconfig = \"{}\"\nset = [\"online.episodes=20\", \"eval.every=10\", \"eval.episodes=5\", \"checkpoint.every=3\", 'demos.path=\"{}\"']\nseeds = [0, 1]\n",
-            config.display(),
-            demos.display()
-        ),
-    )
-    .expect("plan");
-    let (ledger, runs) = (dir.path().join("ledger.jsonl"), dir.path().join("runs"));
-    let args: [&std::ffi::OsStr; 8] = ["--plan".as_ref(), plan.as_os_str(), "--ledger".as_ref(), ledger.as_os_str(), "--runs-dir".as_ref(), runs.as_os_str(), "--jobs".as_ref(), "2".as_ref()];
-    let mut first = Command::new(bin("awet")).current_dir(repo_root()).arg("experiment").args(args).process_group(0).stdout(std::process::Stdio::null()).spawn().expect("awet experiment");
+    let (ledger, runs, args) = reacher_plan(dir.path(), "killed", 20, 10, 3);
+    let args: Vec<&std::ffi::OsStr> = args.iter().map(|a| a.as_os_str()).collect();
+    let mut first = Command::new(bin("awet")).current_dir(repo_root()).arg("experiment").args(&args).process_group(0).stdout(std::process::Stdio::null()).spawn().expect("awet experiment");
     let past_third = |d: &std::path::Path| awet_learner::checkpoint::list(&awet_learner::checkpoint::folder(d)).last().is_some_and(|(k, _)| *k >= 3);
     let t0 = std::time::Instant::now();
     loop {
@@ -110,28 +111,115 @@ fn a_plan_killed_whole_resumes_every_run_from_its_checkpoint() {
         assert!(t0.elapsed() < std::time::Duration::from_secs(300), "no third checkpoints within 300 s");
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
-    let killed = Command::new("kill").args(["-KILL", "--", &format!("-{}", first.id())]).status().expect("kill");
-    assert!(killed.success());
+    for d in std::fs::read_dir(&runs).expect("runs").flatten() {
+        kill("-KILL", &learner_pid(&d.path()));
+    }
+    kill("-KILL", &first.id().to_string());
     let _ = first.wait();
     assert!(!ledger.exists() || std::fs::read_to_string(&ledger).unwrap_or_default().is_empty(), "a run finished before the kill");
 
-    let (ok, _, out, err) = experiment(&args);
+    for log in resume_to_the_end(&args, &ledger, 20) {
+        assert!(log.contains("resumed from"), "not resumed:\n{log}");
+    }
+}
+
+/// Runs the plan of `args` again: both its runs resume and finish, each once in `ledger` with
+/// `episodes` kept and a done report. Returns their learner logs.
+fn resume_to_the_end(args: &[&std::ffi::OsStr], ledger: &std::path::Path, episodes: u64) -> Vec<String> {
+    let (ok, _, out, err) = experiment(args);
     assert!(ok, "{out}\n{err}");
     assert_eq!(out.matches("resume ").count(), 2, "{out}");
-    let records: Vec<Value> = std::fs::read_to_string(&ledger).expect("ledger").lines().map(|l| serde_json::from_str(l).expect("record")).collect();
+    let records: Vec<Value> = std::fs::read_to_string(ledger).expect("ledger").lines().map(|l| serde_json::from_str(l).expect("record")).collect();
     assert_eq!(records.len(), 2, "{records:?}");
+    let mut logs = Vec::new();
     for r in &records {
-        assert_eq!(r["episodes"], 20, "{r}");
+        assert_eq!(r["episodes"], episodes, "{r}");
         let run_dir = std::path::Path::new(r["run_dir"].as_str().expect("run_dir"));
-        let log = std::fs::read_to_string(run_dir.join("learner.log")).expect("learner.log");
-        assert!(log.contains("resumed from"), "{}: not resumed:\n{log}", run_dir.display());
         assert_eq!(awet_tests::procs::read_json(&run_dir.join("report.json"))["status"], "done");
+        logs.push(std::fs::read_to_string(run_dir.join("learner.log")).expect("learner.log"));
+    }
+    logs
+}
+
+/// The pid in a run directory's `lock`: the learner that holds it.
+fn learner_pid(run_dir: &std::path::Path) -> String {
+    std::fs::read_to_string(run_dir.join("lock")).unwrap_or_else(|e| panic!("{}/lock: {e}", run_dir.display())).trim().to_owned()
+}
+
+fn kill(signal: &str, pid: &str) {
+    assert!(Command::new("kill").args([signal, pid]).status().expect("kill").success(), "kill {signal} {pid}");
+}
+
+/// Whether `pid` is gone (or a zombie nobody reaped yet).
+fn ended(pid: &str) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).map_or(true, |s| s.rsplit(')').next().is_some_and(|t| t.trim_start().starts_with('Z')))
+}
+
+/// Stopping a plan stops its learners. SIGTERM to `awet` alone (not its process group): both
+/// learners write a checkpoint and `report.json` ("interrupted") before `awet` exits, which names
+/// the runs to resume and exits 1 with no ledger line. SIGKILL to the resumed plan's `awet` alone:
+/// the kernel sends its learners SIGUSR1 and they stop the same way. Run once more, both runs
+/// resume and finish.
+#[test]
+fn a_stopped_plan_stops_its_learners_and_resumes_them() {
+    use std::os::unix::process::CommandExt;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (ledger, runs, args) = reacher_plan(dir.path(), "stopped", 40, 20, 2);
+    let args: Vec<&std::ffi::OsStr> = args.iter().map(|a| a.as_os_str()).collect();
+    let start = || Command::new(bin("awet")).current_dir(repo_root()).arg("experiment").args(&args).process_group(0).stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).spawn().expect("awet experiment");
+    let newest = |d: &std::path::Path| awet_learner::checkpoint::list(&awet_learner::checkpoint::folder(d)).last().map_or(0, |(k, _)| *k);
+    let dirs = || -> Vec<std::path::PathBuf> { std::fs::read_dir(&runs).into_iter().flatten().flatten().map(|e| e.path()).filter(|p| p.is_dir()).collect() };
+    // Both runs past checkpoint `k` (and holding their locks).
+    let wait_past = |plan: &mut std::process::Child, k: u64| {
+        let t0 = std::time::Instant::now();
+        loop {
+            let ds = dirs();
+            if ds.len() == 2 && ds.iter().all(|d| newest(d) > k && d.join("lock").exists()) {
+                return ds;
+            }
+            assert!(plan.try_wait().expect("wait").is_none(), "the plan ended before the stop");
+            assert!(t0.elapsed() < std::time::Duration::from_secs(300), "no checkpoints past {k} within 300 s");
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+    };
+    let interrupted = |d: &std::path::Path| std::fs::read_to_string(d.join("report.json")).ok().and_then(|t| serde_json::from_str::<Value>(&t).ok()).is_some_and(|r| r["status"] == "interrupted");
+
+    let mut first = start();
+    let ds = wait_past(&mut first, 1);
+    let pids: Vec<String> = ds.iter().map(|d| learner_pid(d)).collect();
+    kill("-TERM", &first.id().to_string());
+    let out = first.wait_with_output().expect("awet experiment");
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains("SIGTERM: stopping the runs in flight") && err.contains("resume from their checkpoints when the plan runs again: stopped/seed"), "{err}");
+    for (d, pid) in ds.iter().zip(&pids) {
+        assert!(ended(pid), "learner {pid} outlived its plan");
+        assert!(interrupted(d), "{}: no interrupted report", d.display());
+    }
+    assert!(std::fs::read_to_string(&ledger).unwrap_or_default().is_empty(), "a stopped run has no ledger line");
+
+    let mut second = start();
+    let before: Vec<u64> = ds.iter().map(|d| newest(d)).collect();
+    let ds = wait_past(&mut second, before.iter().copied().max().unwrap_or(0));
+    let pids: Vec<String> = ds.iter().map(|d| learner_pid(d)).collect();
+    // A resumed learner takes its interrupted report away; the next one is this stop's.
+    assert!(!ds.iter().any(|d| interrupted(d)), "the first stop's reports are still there");
+    kill("-KILL", &second.id().to_string());
+    let _ = second.wait();
+    let t0 = std::time::Instant::now();
+    while !(pids.iter().all(|p| ended(p)) && ds.iter().all(|d| interrupted(d))) {
+        assert!(t0.elapsed() < std::time::Duration::from_secs(60), "the orphaned learners did not stop within 60 s");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+
+    for log in resume_to_the_end(&args, &ledger, 40) {
+        assert_eq!(log.matches("resumed from").count(), 2, "{log}");
     }
 }
 
 /// Two plans at once that share a run: the one that reaches it second, after the first has
-/// finished it, skips it instead of writing its ledger line again. Plan B is stopped (SIGSTOP,
-/// its whole process group) during its first run while plan A runs the shared one, then goes on.
+/// finished it, skips it instead of writing its ledger line again. Plan B's `awet` is stopped
+/// (SIGSTOP) during its first run while plan A runs the shared one, then goes on.
 #[test]
 fn a_run_that_another_plan_finished_meanwhile_is_skipped() {
     use std::os::unix::process::CommandExt;
