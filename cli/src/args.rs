@@ -349,4 +349,8 @@ pub struct ExperimentArgs {
     /// List what would run, run nothing.
     #[arg(long)]
     pub dry_run: bool,
+    /// Only the runs whose name (SETTING[/GRID POINT]/seedS) holds this as whole parts between
+    /// slashes: a setting, a grid point, a seed (seed3) or a full name; repeat for more.
+    #[arg(long, value_name = "PATTERN")]
+    pub only: Vec<String>,
 }

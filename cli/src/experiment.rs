@@ -122,6 +122,25 @@ fn expand(plan: &Plan) -> Vec<Run> {
     runs
 }
 
+/// Whether a run's name holds `pattern` as whole parts between slashes: `seed1` names
+/// `s/seed1`, not `s/seed12`; `s/seed1` names that run alone.
+fn names(name: &str, pattern: &str) -> bool {
+    let parts: Vec<&str> = name.split('/').collect();
+    let want: Vec<&str> = pattern.split('/').collect();
+    parts.windows(want.len()).any(|w| w == want.as_slice())
+}
+
+/// The runs named by `--only`: those whose name holds one of the patterns (all runs when
+/// there are none). A pattern that names no run of the plan is refused, since a typo would
+/// otherwise run nothing, or quietly less than was meant.
+fn select(plan: &Plan, runs: Vec<Run>, only: &[String]) -> Result<Vec<Run>, String> {
+    if let Some(p) = only.iter().find(|p| !runs.iter().any(|r| names(&r.name, p))) {
+        let settings: Vec<&str> = plan.setting.iter().map(|s| s.name.as_str()).collect();
+        return Err(format!("--only {p:?} is in no run's name (SETTING[/GRID POINT]/seedS; its settings: {})", settings.join(", ")));
+    }
+    Ok(runs.into_iter().filter(|r| only.is_empty() || only.iter().any(|p| names(&r.name, p))).collect())
+}
+
 fn load_plan(path: &Path) -> Result<Plan, Failure> {
     let text = std::fs::read_to_string(path).with_context(|| format!("plan {}", path.display())).map_err(usage)?;
     let plan: Plan = toml::from_str(&text).map_err(|e| usage(anyhow!("plan {}: {}", path.display(), e.to_string().trim())))?;
@@ -346,7 +365,7 @@ pub fn run(a: ExperimentArgs) -> Result<(), Failure> {
         return Err(usage(anyhow!("--jobs must be at least 1")));
     }
     let plan = load_plan(&a.plan)?;
-    let runs = expand(&plan);
+    let runs = select(&plan, expand(&plan), &a.only).map_err(|e| usage(anyhow!("plan {}: {e}", a.plan.display())))?;
     let (commit, warning) = learner_commit()?;
     println!("learner {}: commit {commit}", learner_bin().display());
     if let Some(w) = warning {
@@ -360,7 +379,8 @@ pub fn run(a: ExperimentArgs) -> Result<(), Failure> {
             todo.push_back((run.clone(), hash));
         }
     }
-    println!("plan {}: {} runs, {} in the ledger {} already, {} to run, {} at a time", a.plan.display(), runs.len(), runs.len() - todo.len(), a.ledger.display(), todo.len(), a.jobs);
+    let part = if a.only.is_empty() { String::new() } else { format!(" (those named by --only {})", a.only.join(", ")) };
+    println!("plan {}: {} runs{part}, {} in the ledger {} already, {} to run, {} at a time", a.plan.display(), runs.len(), runs.len() - todo.len(), a.ledger.display(), todo.len(), a.jobs);
     if a.dry_run {
         for (run, hash) in &todo {
             println!("would run {hash} {}", run.name);
@@ -474,6 +494,37 @@ mod tests {
             ]
         );
         assert_eq!(runs[3].overrides, ["online.episodes=3", "awet.enabled=false", "preset=\"paper\"", "seed=1"]);
+    }
+
+    /// `--only` keeps the runs whose name holds a pattern in whole parts, and refuses a
+    /// pattern that holds for none, naming the plan's settings.
+    #[test]
+    fn only_selects_runs_by_name_and_refuses_a_pattern_that_names_none() {
+        let plan: Plan = toml::from_str(
+            r#"
+            [[setting]]
+            name = "reacher-500"
+            config = "r.toml"
+            seeds = [0, 1, 12]
+            [[setting]]
+            name = "pendulum-300"
+            config = "p.toml"
+            seeds = [0, 1]
+            "#,
+        )
+        .expect("plan");
+        let picked = |only: &[&str]| {
+            let only: Vec<String> = only.iter().map(|s| s.to_string()).collect();
+            select(&plan, expand(&plan), &only).map(|runs| runs.into_iter().map(|r| r.name).collect::<Vec<_>>())
+        };
+        assert_eq!(picked(&[]).expect("all").len(), 5);
+        assert_eq!(picked(&["pendulum-300"]).expect("one setting"), ["pendulum-300/seed0", "pendulum-300/seed1"]);
+        assert_eq!(picked(&["reacher-500/seed1", "pendulum-300/seed0"]).expect("two runs"), ["reacher-500/seed1", "pendulum-300/seed0"]);
+        assert_eq!(picked(&["seed1"]).expect("a seed of each"), ["reacher-500/seed1", "pendulum-300/seed1"]);
+        for part in ["pendulum", "seed", "500/seed0"] {
+            let e = picked(&["pendulum-300", part]).expect_err("only part of a name's part");
+            assert!(e.contains(&format!("{part:?}")) && e.contains("reacher-500, pendulum-300"), "{e}");
+        }
     }
 
     /// Unknown fields are refused, naming the field.

@@ -95,6 +95,9 @@ impl Watch {
             .lines()
             .filter_map(|l| serde_json::from_str(l).ok())
             .collect();
+        // Fewer lines than seen: the learner started the run over (no checkpoint) or went back
+        // to its checkpoint, and rewrote the file; the evaluations from here on are new.
+        self.evals_seen = self.evals_seen.min(evals.len());
         let last = evals.last().and_then(|e| e["success_rate"].as_f64());
         let phase = if online { "online" } else { "offline" };
         let eval = last.map_or(String::new(), |r| format!(", last eval {:.0}%", 100.0 * r));
@@ -124,6 +127,12 @@ impl Watch {
     /// The kept episodes so far: the largest `kept_index` in the new lines of `metrics.jsonl`.
     fn read_metrics(&mut self) {
         let Ok(mut f) = std::fs::File::open(self.dir.join("metrics.jsonl")) else { return };
+        // Shorter than what was read: the learner rewrote it (a run started over, or resumed
+        // at a checkpoint older than the lines read), so it is read again from its start.
+        if f.metadata().is_ok_and(|m| m.len() < self.metrics_at) {
+            self.metrics_at = 0;
+            self.kept = 0;
+        }
         if f.seek(std::io::SeekFrom::Start(self.metrics_at)).is_err() {
             return;
         }
@@ -146,5 +155,39 @@ impl Watch {
         if let Some(bar) = self.bar {
             bar.finish_and_clear();
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn write(path: &Path, lines: &[String]) {
+        std::fs::write(path, lines.iter().map(|l| format!("{l}\n")).collect::<String>()).expect("write");
+    }
+
+    /// A run directory rewritten under the watch (the learner started the run over, as it does
+    /// where an unfinished try has no checkpoint) is followed from its new content: the kept
+    /// count is the new file's, and its evaluations count as new.
+    #[test]
+    fn a_run_started_over_is_followed_from_its_new_files() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let (metrics, evals) = (dir.path().join("metrics.jsonl"), dir.path().join("eval.jsonl"));
+        let metric = |k: u64| format!("{{\"kept_index\":{k},\"critic_loss\":0.5}}");
+        let eval = |k: u64| format!("{{\"episodes_kept\":{k},\"success_rate\":0.6}}");
+        write(&metrics, &(1..=120).map(metric).collect::<Vec<_>>());
+        write(&evals, &[eval(50), eval(100)]);
+        let progress = Progress::Plain;
+        let mut watch = progress.watch("run", dir.path());
+        watch.poll(&progress);
+        assert_eq!((watch.kept, watch.evals_seen), (120, 2));
+        write(&metrics, &(1..=7).map(metric).collect::<Vec<_>>());
+        write(&evals, &[]);
+        watch.poll(&progress);
+        assert_eq!((watch.kept, watch.evals_seen), (7, 0));
+        write(&metrics, &(1..=60).map(metric).collect::<Vec<_>>());
+        write(&evals, &[eval(50)]);
+        watch.poll(&progress);
+        assert_eq!((watch.kept, watch.evals_seen), (60, 1));
     }
 }

@@ -34,8 +34,13 @@ fn a_plan_runs_once_and_resumes_from_its_ledger() {
     let args = [plan.as_os_str(), "--ledger".as_ref(), ledger.as_os_str(), "--runs-dir".as_ref(), runs.as_os_str(), "--jobs".as_ref(), "2".as_ref()];
     let mut with_plan = vec!["--plan".as_ref()];
     with_plan.extend(args);
+    // One run of it first, picked by name: the same run (same hash) as the whole plan's.
+    let (ok, _, first, err) = experiment(&[with_plan.as_slice(), &["--only".as_ref(), "tiny/seed1".as_ref()]].concat());
+    assert!(ok, "{first}\n{err}");
+    assert!(first.contains("1 runs (those named by --only tiny/seed1), 0 in the ledger"), "{first}");
     let (ok, _, out, err) = experiment(&with_plan);
     assert!(ok, "{out}\n{err}");
+    assert!(out.contains("2 runs, 1 in the ledger") && out.contains("1 to run"), "{out}");
     let records: Vec<Value> = std::fs::read_to_string(&ledger).expect("ledger").lines().map(|l| serde_json::from_str(l).expect("record")).collect();
     assert_eq!(records.len(), 2, "{records:?}");
     let mut seeds: Vec<u64> = records.iter().map(|r| r["seed"].as_u64().expect("seed")).collect();
@@ -50,7 +55,7 @@ fn a_plan_runs_once_and_resumes_from_its_ledger() {
     assert!(commit == "unknown" || (rev.len() == 12 && rev.chars().all(|c| c.is_ascii_hexdigit())), "{version:?}");
     assert!(out.contains(&format!("commit {commit}")), "{out}");
     // Not on a terminal: a plain progress line per evaluation, the final one at the budget.
-    for seed in [0, 1] {
+    for (seed, out) in [(0, &out), (1, &first)] {
         assert!(out.contains(&format!("  tiny/seed{seed}: online, 2/2 kept, last eval ")), "{out}");
     }
     for r in &records {
@@ -67,6 +72,11 @@ fn a_plan_runs_once_and_resumes_from_its_ledger() {
     assert!(out.contains("2 runs, 2 in the ledger"), "{out}");
     assert!(out.contains("0 to run"), "{out}");
     assert_eq!(std::fs::read_to_string(&ledger).expect("ledger").lines().count(), 2);
+
+    // A pattern in no run's name is a usage error naming it and the plan's settings.
+    let (ok, code, _, err) = experiment(&[with_plan.as_slice(), &["--only".as_ref(), "tiny/seed2".as_ref()]].concat());
+    assert!(!ok && code == 64, "{code} {err}");
+    assert!(err.contains("plan.toml") && err.contains("\"tiny/seed2\"") && err.contains("settings: tiny"), "{err}");
 
     // A plan with an unknown field is a usage error naming the file and the field.
     std::fs::write(&plan, "[[setting]]\nname = \"x\"\nconfig = \"c.toml\"\nseeds = [0]\nsead = 1\n").expect("plan");
